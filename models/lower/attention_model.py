@@ -1,0 +1,180 @@
+"""Lower layer: Kool et al.'s attention model for the orienteering problem.
+
+Encoder (paper Sec. IV-B): depot and tasks get separate linear embeddings (tasks
+embed ``(x, y, prize)``), then L=3 attention layers, d=128, 8 heads, FF 512, batch
+norm and skip connections. Decoder (Kool Sec. 3.2, OP variant): at every step the
+context is ``W_f * graph_mean + W_s * [h_current, remaining_length]``; an 8-head
+glimpse over the feasible nodes gives a query whose single-head compatibility with
+each node, clipped with ``10 * tanh``, is the logit. Infeasible nodes are masked by
+:class:`~models.lower.op_state.OPState`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import Tensor, nn
+
+from models.encoder import Encoder
+from models.lower.op_state import OPState
+from models.lower.subproblems import SubproblemBatch
+
+Decode = Literal["greedy", "sample"]
+
+
+@dataclass(frozen=True)
+class LowerModelConfig:
+    """Architecture of the lower attention model (paper Sec. IV-B)."""
+
+    embed_dim: int = 128
+    n_heads: int = 8
+    n_layers: int = 3
+    ff_hidden: int = 512
+    tanh_clip: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("embed_dim", "n_heads", "n_layers", "ff_hidden"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"lower model: {name} must be >= 1")
+        if self.embed_dim % self.n_heads:
+            raise ValueError("lower model: embed_dim must be divisible by n_heads")
+        if self.tanh_clip <= 0:
+            raise ValueError("lower model: tanh_clip must be > 0")
+
+
+@dataclass(frozen=True)
+class LowerRollout:
+    """Result of decoding S routes for each of B subproblems.
+
+    cost: [B, S] float32, minus the collected prize.
+    log_likelihood: [B, S] sum of log-probabilities of the chosen actions.
+    actions: [B, S, T] int64 node indices per step (0 = depot; padded with 0).
+    length: [B, S] float64 route length (depot to depot).
+    """
+
+    cost: Tensor
+    log_likelihood: Tensor
+    actions: Tensor
+    length: Tensor
+
+    def best(self) -> LowerRollout:
+        """Keep the lowest-cost of the S samples per subproblem (S becomes 1)."""
+        idx = self.cost.argmin(dim=1, keepdim=True)
+        pick = lambda t: t.gather(1, idx.view(-1, 1, *([1] * (t.dim() - 2))).expand(  # noqa: E731
+            -1, 1, *t.shape[2:]
+        ))
+        return LowerRollout(pick(self.cost), pick(self.log_likelihood), pick(self.actions),
+                            pick(self.length))
+
+
+class AttentionModel(nn.Module):
+    def __init__(self, config: LowerModelConfig | None = None) -> None:
+        super().__init__()
+        cfg = config or LowerModelConfig()
+        self.config = cfg
+        d = cfg.embed_dim
+        self.embed_depot = nn.Linear(2, d)
+        self.embed_task = nn.Linear(3, d)
+        self.encoder = Encoder(d, cfg.n_heads, cfg.n_layers, cfg.ff_hidden)
+        self.project_nodes = nn.Linear(d, 3 * d, bias=False)
+        self.project_fixed = nn.Linear(d, d, bias=False)
+        self.project_step = nn.Linear(d + 1, d, bias=False)
+        self.project_out = nn.Linear(d, d, bias=False)
+
+    # -- encoder ---------------------------------------------------------------
+    def encode(self, batch: SubproblemBatch) -> Tensor:
+        """Returns node embeddings [B, n+1, d]; padded rows are zero."""
+        coords = batch.coords.to(torch.float32)
+        depot = self.embed_depot(coords[:, :1])
+        tasks = self.embed_task(torch.cat([coords[:, 1:], batch.prizes[:, 1:, None]], dim=-1))
+        return self.encoder(torch.cat([depot, tasks], dim=1), batch.node_valid)
+
+    # -- decoder ---------------------------------------------------------------
+    def forward(
+        self,
+        batch: SubproblemBatch,
+        decode: Decode = "greedy",
+        samples: int = 1,
+        generator: torch.Generator | None = None,
+    ) -> LowerRollout:
+        """Decode ``samples`` routes per subproblem.
+
+        With ``decode="greedy"`` every sample is the same, so use ``samples=1``.
+        ``generator`` drives sampling; the model never reseeds anything itself.
+        """
+        if decode not in ("greedy", "sample"):
+            raise ValueError(f"decode must be 'greedy' or 'sample', got {decode!r}")
+        if samples < 1:
+            raise ValueError("samples must be >= 1")
+        b = batch.size
+        emb = self.encode(batch)
+        valid = batch.node_valid.to(emb.dtype)
+        graph = (emb * valid[..., None]).sum(1) / valid.sum(1, keepdim=True)
+        if samples > 1:
+            # Encode once, decode S times: repeat embeddings, not the encoder.
+            emb = emb.repeat_interleave(samples, dim=0)
+            graph = graph.repeat_interleave(samples, dim=0)
+            batch = batch.index(torch.arange(b, device=emb.device).repeat_interleave(samples))
+        fixed = self.project_fixed(graph)[:, None, :]  # [BS, 1, d]
+        glimpse_k, glimpse_v, logit_k = self.project_nodes(emb).chunk(3, dim=-1)
+        h = self.config.n_heads
+        bs, n1, d = emb.shape
+        # [BS, H, n+1, d/H] per-head keys and values for the glimpse.
+        gk = glimpse_k.view(bs, n1, h, d // h).transpose(1, 2)
+        gv = glimpse_v.view(bs, n1, h, d // h).transpose(1, 2)
+
+        state = OPState.initialize(batch)
+        steps_logp: list[Tensor] = []
+        actions: list[Tensor] = []
+        while not state.done():
+            mask = state.mask()
+            cur = emb.gather(1, state.prev[:, None, None].expand(-1, 1, d))
+            remaining = state.remaining().to(emb.dtype)[:, None, None]
+            query = fixed + self.project_step(torch.cat([cur, remaining], dim=-1))  # [BS,1,d]
+            q = query.view(bs, 1, h, d // h).transpose(1, 2)  # [BS, H, 1, d/H]
+            compat = (q @ gk.transpose(-1, -2)) / math.sqrt(d // h)  # [BS, H, 1, n+1]
+            compat = compat.masked_fill(mask[:, None, None, :], float("-inf"))
+            heads = torch.softmax(compat, dim=-1) @ gv  # [BS, H, 1, d/H]
+            glimpse = self.project_out(heads.transpose(1, 2).reshape(bs, 1, d))
+            logits = (glimpse @ logit_k.transpose(-1, -2)).squeeze(1) / math.sqrt(d)
+            logits = self.config.tanh_clip * torch.tanh(logits)
+            logp = torch.log_softmax(logits.masked_fill(mask, float("-inf")), dim=-1)
+            if decode == "greedy":
+                action = logp.argmax(dim=-1)
+            else:
+                action = torch.multinomial(logp.exp(), 1, generator=generator).squeeze(1)
+            # Finished routes are forced to the depot with probability 1: log p = 0.
+            steps_logp.append(logp.gather(1, action[:, None]).squeeze(1))
+            actions.append(action)
+            state = state.update(action)
+        ll = torch.stack(steps_logp, dim=1).sum(1)
+        acts = torch.stack(actions, dim=1)
+        length = state.length + state._from_prev().gather(1, state.prev[:, None]).squeeze(1)
+        return LowerRollout(
+            cost=(-state.prize).view(b, samples),
+            log_likelihood=ll.view(b, samples),
+            actions=acts.view(b, samples, -1),
+            length=length.view(b, samples),
+        )
+
+
+def routes_from_actions(actions: Tensor, task_ids: Tensor) -> list[list[int]]:
+    """Map decoded node indices to task ids of the source instance.
+
+    actions: [B, T] node indices (0 = depot); task_ids: [B, n] slot -> task id.
+    Returns one list of task ids per row, up to the first return to the depot.
+    """
+    out: list[list[int]] = []
+    acts = actions.cpu().tolist()
+    ids = task_ids.cpu().tolist()
+    for row, id_row in zip(acts, ids, strict=True):
+        route: list[int] = []
+        for a in row:
+            if a == 0:
+                break
+            route.append(id_row[a - 1])
+        out.append(route)
+    return out

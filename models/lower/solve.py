@@ -1,0 +1,94 @@
+"""Solve single-UAV instances (orienteering) with the lower attention model alone.
+
+Instances are normalised (one scale factor for coordinates and D), grouped into
+batches of equal task count, decoded greedily or best-of-K by sampling, and mapped
+back to the user's task indices; objective and lengths are recomputed in the
+original units by the checker's :func:`evaluate_routes`. The time of a batch is
+shared equally by its instances.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from models.lower.attention_model import AttentionModel, routes_from_actions
+from models.lower.subproblems import Subproblem, pad_subproblems
+from models.problem.checker import evaluate_routes
+from models.problem.instance import InputError, Instance, Solution
+from models.problem.normalise import normalise
+
+
+def to_subproblem(instance: Instance) -> Subproblem:
+    """The normalised single-UAV subproblem of ``instance`` (prizes scaled to <= 1).
+
+    The model was trained on unit prizes; dividing by the largest prize keeps the
+    prize feature in range and does not change which route collects most.
+    """
+    norm, _ = normalise(instance)
+    top = float(norm.prizes.max()) if norm.n_tasks else 1.0
+    return Subproblem(
+        depot=norm.depot,
+        tasks=norm.tasks,
+        prizes=norm.prizes / (top if top > 0 else 1.0),
+        max_distance=norm.max_distance,
+        task_ids=np.arange(norm.n_tasks),
+    )
+
+
+def solve_single_uav(
+    model: AttentionModel,
+    instances: Sequence[Instance],
+    decode: str = "greedy",
+    samples: int = 1,
+    batch_size: int = 256,
+    generator: torch.Generator | None = None,
+    method: str = "am",
+) -> list[Solution]:
+    """Route each single-UAV instance with ``model``.
+
+    Args:
+        decode: ``greedy`` or ``sampling`` (best of ``samples`` sampled routes).
+        batch_size: instances per forward pass; with sampling it is divided by
+            ``samples`` so memory stays bounded.
+    """
+    for inst in instances:
+        if inst.n_uavs != 1:
+            raise InputError(
+                f"instance {inst.name!r}: method {method!r} routes one UAV, but n_uavs is "
+                f"{inst.n_uavs}; use --method dl-drl for several UAVs"
+            )
+    if decode not in ("greedy", "sampling"):
+        raise ValueError(f"decode must be 'greedy' or 'sampling', got {decode!r}")
+    k = samples if decode == "sampling" else 1
+    per_batch = max(1, batch_size // k) if k > 1 else batch_size
+    groups: dict[int, list[int]] = defaultdict(list)
+    for i, inst in enumerate(instances):
+        groups[inst.n_tasks].append(i)
+    out: list[Solution | None] = [None] * len(instances)
+    model.eval()
+    device = next(model.parameters()).device
+    for idx in groups.values():
+        for start in range(0, len(idx), per_batch):
+            chunk = idx[start : start + per_batch]
+            t0 = time.perf_counter()
+            batch = pad_subproblems([to_subproblem(instances[i]) for i in chunk]).to(device)
+            with torch.no_grad():
+                roll = model(batch, "sample" if k > 1 else "greedy", k, generator).best()
+            routes = routes_from_actions(roll.actions[:, 0], batch.task_ids)
+            per_instance = (time.perf_counter() - t0) / len(chunk)
+            for i, route in zip(chunk, routes, strict=True):
+                objective, lengths = evaluate_routes(instances[i], [route])
+                out[i] = Solution(
+                    name=instances[i].name,
+                    method=method if k == 1 else f"{method}-sampling{k}",
+                    routes=(tuple(route),),
+                    objective=objective,
+                    route_lengths=lengths,
+                    time_s=per_instance,
+                )
+    return [s for s in out if s is not None]

@@ -1,0 +1,400 @@
+"""JSON interchange formats for instances and solutions.
+
+Instance object::
+
+    {"name": str (optional), "depot": [x, y], "tasks": [[x, y], ...],
+     "n_uavs": int, "max_distance": float, "prizes": [float, ...] (optional, default all 1)}
+
+Solution object::
+
+    {"name": str, "method": str, "routes": [[task index, ...] x n_uavs],
+     "objective": number, "route_lengths": [float x n_uavs], "time_s": float (optional)}
+
+Route indices are 0-based into ``tasks`` in visiting order; the depot is implicit at
+both ends and an empty list is a UAV that stays home.
+
+A file holds one object, a JSON list of objects, or, for a ``.jsonl`` path, JSON
+Lines (one object per line, blank lines ignored). Writing uses JSON Lines for
+``.jsonl`` paths and a JSON list otherwise.
+
+Parsing is strict because these files are user input: every problem raises
+:class:`~models.problem.instance.InputError` whose message names the file, the
+instance (index, name when it has one, and line for JSON Lines) and the field.
+Python's :mod:`json` accepts the non-standard ``NaN``/``Infinity`` literals (and
+turns ``1e999`` into ``inf``); those values reach the field checks below and are
+rejected there as non-finite, so the message can name the field. Whether routes
+are *feasible* (index range, duplicates, route count, length) is the checker's
+job, not the parser's.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import math
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from models.problem.instance import InputError, Instance, Solution
+
+PathLike = str | os.PathLike[str]
+
+INSTANCE_KEYS = ("name", "depot", "tasks", "n_uavs", "max_distance", "prizes")
+INSTANCE_REQUIRED = ("depot", "tasks", "n_uavs", "max_distance")
+SOLUTION_KEYS = ("name", "method", "routes", "objective", "route_lengths", "time_s")
+SOLUTION_REQUIRED = ("name", "method", "routes", "objective", "route_lengths")
+
+_SHOW_LIMIT = 60
+
+
+# ---------------------------------------------------------------------------
+# Field checks. Each returns the clean Python value or raises InputError with
+# "<where>: field '<field>' ...".
+# ---------------------------------------------------------------------------
+
+
+def _show(value: Any) -> str:
+    """A short JSON-like rendering of a bad value for error messages."""
+    try:
+        text = json.dumps(value)
+    except (TypeError, ValueError):
+        text = repr(value)
+    return text if len(text) <= _SHOW_LIMIT else text[: _SHOW_LIMIT - 3] + "..."
+
+
+def _is_number(value: Any) -> bool:
+    # bool is a subclass of int, but `true` is never a meaningful coordinate or count.
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _finite_number(value: Any, where: str, field: str) -> float:
+    if not _is_number(value):
+        raise InputError(f"{where}: field '{field}' must be a number, got {_show(value)}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise InputError(f"{where}: field '{field}' must be finite, got {_show(value)}")
+    return number
+
+
+def _point(value: Any, where: str, field: str) -> list[float]:
+    if not isinstance(value, list) or len(value) != 2:
+        raise InputError(f"{where}: field '{field}' must be [x, y], got {_show(value)}")
+    for v in value:
+        if not _is_number(v):
+            raise InputError(
+                f"{where}: field '{field}' must be [x, y] of numbers, got {_show(value)}"
+            )
+        if not math.isfinite(float(v)):
+            raise InputError(
+                f"{where}: field '{field}' has a non-finite coordinate (NaN or infinity): "
+                f"{_show(value)}"
+            )
+    return [float(value[0]), float(value[1])]
+
+
+def _number_list(value: Any, where: str, field: str) -> list[float]:
+    if not isinstance(value, list):
+        raise InputError(f"{where}: field '{field}' must be a list of numbers, got {_show(value)}")
+    return [_finite_number(v, where, f"{field}[{i}]") for i, v in enumerate(value)]
+
+
+def _string(value: Any, where: str, field: str) -> str:
+    if not isinstance(value, str):
+        raise InputError(f"{where}: field '{field}' must be a string, got {_show(value)}")
+    return value
+
+
+def _check_keys(
+    d: Mapping[str, Any], where: str, allowed: Sequence[str], required: Sequence[str]
+) -> None:
+    unknown = [k for k in d if k not in allowed]
+    if unknown:
+        raise InputError(
+            f"{where}: unknown field(s) {', '.join(repr(k) for k in unknown)}; "
+            f"allowed fields are {', '.join(allowed)}"
+        )
+    missing = [k for k in required if k not in d]
+    if missing:
+        raise InputError(
+            f"{where}: missing required field(s) {', '.join(repr(k) for k in missing)}"
+        )
+
+
+# ---------------------------------------------------------------------------
+# Dict <-> dataclass
+# ---------------------------------------------------------------------------
+
+
+def instance_to_dict(instance: Instance) -> dict[str, Any]:
+    """The JSON object of ``instance`` (floats are written exactly by ``json``)."""
+    return {
+        "name": instance.name,
+        "depot": [float(v) for v in instance.depot],
+        "tasks": [[float(x), float(y)] for x, y in instance.tasks],
+        "n_uavs": int(instance.n_uavs),
+        "max_distance": float(instance.max_distance),
+        "prizes": [float(p) for p in instance.prizes],
+    }
+
+
+def instance_from_dict(d: Any, where: str, default_name: str = "") -> Instance:
+    """Validate a parsed JSON object and build an :class:`Instance`.
+
+    Args:
+        d: the parsed object (anything; non-objects are rejected).
+        where: context for error messages, e.g. ``"tasks.json, instance 3 ('foo')"``.
+        default_name: the name to give an instance whose object has none.
+    """
+    if not isinstance(d, dict):
+        raise InputError(f"{where}: expected an instance object, got {_show(d)}")
+    _check_keys(d, where, INSTANCE_KEYS, INSTANCE_REQUIRED)
+    name = _string(d["name"], where, "name") if "name" in d else ""
+    depot = _point(d["depot"], where, "depot")
+    raw_tasks = d["tasks"]
+    if not isinstance(raw_tasks, list):
+        raise InputError(f"{where}: field 'tasks' must be a list of [x, y], got {_show(raw_tasks)}")
+    tasks = [_point(t, where, f"tasks[{i}]") for i, t in enumerate(raw_tasks)]
+    n_uavs = d["n_uavs"]
+    # 2.0 is rejected too: a float count usually means a unit or column mix-up upstream.
+    if not isinstance(n_uavs, int) or isinstance(n_uavs, bool):
+        raise InputError(f"{where}: field 'n_uavs' must be an integer, got {_show(n_uavs)}")
+    if n_uavs < 1:
+        raise InputError(f"{where}: field 'n_uavs' must be >= 1, got {n_uavs}")
+    max_distance = _finite_number(d["max_distance"], where, "max_distance")
+    if max_distance <= 0:
+        raise InputError(f"{where}: field 'max_distance' must be > 0, got {_show(max_distance)}")
+    if "prizes" in d:
+        prizes = _number_list(d["prizes"], where, "prizes")
+        if len(prizes) != len(tasks):
+            raise InputError(
+                f"{where}: field 'prizes' has {len(prizes)} values for {len(tasks)} tasks"
+            )
+        negative = [i for i, p in enumerate(prizes) if p < 0]
+        if negative:
+            raise InputError(
+                f"{where}: field 'prizes[{negative[0]}]' must be >= 0, got {prizes[negative[0]]}"
+            )
+    else:
+        prizes = [1.0] * len(tasks)
+    try:
+        return Instance(
+            depot=np.asarray(depot, dtype=np.float64),
+            tasks=np.asarray(tasks, dtype=np.float64).reshape(-1, 2),
+            n_uavs=n_uavs,
+            max_distance=max_distance,
+            prizes=np.asarray(prizes, dtype=np.float64),
+            name=name or default_name,
+        )
+    except InputError as exc:  # a check Instance makes that this parser missed
+        raise InputError(f"{where}: {exc}") from exc
+
+
+def solution_to_dict(solution: Solution) -> dict[str, Any]:
+    """The JSON object of ``solution``; numpy scalars become plain ints and floats."""
+    return {
+        "name": solution.name,
+        "method": solution.method,
+        "routes": [[int(t) for t in route] for route in solution.routes],
+        "objective": float(solution.objective),
+        "route_lengths": [float(x) for x in solution.route_lengths],
+        "time_s": float(solution.time_s),
+    }
+
+
+def solution_from_dict(d: Any, where: str) -> Solution:
+    """Validate a parsed JSON object and build a :class:`Solution`.
+
+    Only types are checked here; whether the routes are feasible for their
+    instance is :func:`models.problem.checker.check_solution`'s job.
+    """
+    if not isinstance(d, dict):
+        raise InputError(f"{where}: expected a solution object, got {_show(d)}")
+    _check_keys(d, where, SOLUTION_KEYS, SOLUTION_REQUIRED)
+    name = _string(d["name"], where, "name")
+    method = _string(d["method"], where, "method")
+    raw_routes = d["routes"]
+    if not isinstance(raw_routes, list):
+        raise InputError(
+            f"{where}: field 'routes' must be a list of lists of task indices, "
+            f"got {_show(raw_routes)}"
+        )
+    routes: list[tuple[int, ...]] = []
+    for r, route in enumerate(raw_routes):
+        if not isinstance(route, list):
+            raise InputError(
+                f"{where}: field 'routes[{r}]' must be a list of task indices, got {_show(route)}"
+            )
+        for p, t in enumerate(route):
+            if not isinstance(t, int) or isinstance(t, bool):
+                raise InputError(
+                    f"{where}: field 'routes[{r}][{p}]' must be an integer task index, "
+                    f"got {_show(t)}"
+                )
+        routes.append(tuple(route))
+    objective = _finite_number(d["objective"], where, "objective")
+    lengths = _number_list(d["route_lengths"], where, "route_lengths")
+    time_s = _finite_number(d["time_s"], where, "time_s") if "time_s" in d else 0.0
+    if time_s < 0:
+        raise InputError(f"{where}: field 'time_s' must be >= 0, got {time_s}")
+    return Solution(
+        name=name,
+        method=method,
+        routes=tuple(routes),
+        objective=objective,
+        route_lengths=tuple(lengths),
+        time_s=time_s,
+    )
+
+
+# ---------------------------------------------------------------------------
+# Files
+# ---------------------------------------------------------------------------
+
+
+class _DuplicateKeyError(ValueError):
+    pass
+
+
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    # json keeps the last of repeated keys silently; a repeated field is a mistake.
+    out: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKeyError(k)
+        out[k] = v
+    return out
+
+
+def _decode(text: str, where: str) -> Any:
+    try:
+        return json.loads(text, object_pairs_hook=_no_duplicates)
+    except json.JSONDecodeError as exc:
+        raise InputError(
+            f"{where}: invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}"
+        ) from exc
+    except _DuplicateKeyError as exc:
+        raise InputError(f"{where}: field {exc.args[0]!r} appears more than once") from exc
+
+
+def _is_jsonl(path: PathLike) -> bool:
+    return Path(path).suffix.lower() == ".jsonl"
+
+
+def _read_records(path: PathLike, what: str) -> list[tuple[Any, int | None]]:
+    """The objects of a file as ``(object, line number or None)``, in order."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
+    if _is_jsonl(p):
+        records: list[tuple[Any, int | None]] = []
+        for lineno, line in enumerate(text.splitlines(), start=1):
+            if not line.strip():
+                continue
+            value = _decode(line, f"{p}, line {lineno}")
+            if not isinstance(value, dict):
+                raise InputError(
+                    f"{p}, line {lineno}: each line must be one JSON object, got {_show(value)}"
+                )
+            records.append((value, lineno))
+        if not records:
+            raise InputError(f"{p}: file is empty (no {what} objects)")
+        return records
+    if not text.strip():
+        raise InputError(f"{p}: file is empty (no {what} objects)")
+    value = _decode(text, str(p))
+    if isinstance(value, dict):
+        return [(value, None)]
+    if isinstance(value, list):
+        if not value:
+            raise InputError(f"{p}: the list holds no {what} objects")
+        for i, item in enumerate(value):
+            if not isinstance(item, dict):
+                raise InputError(
+                    f"{p}, {what} {i}: list items must be JSON objects, got {_show(item)}"
+                )
+        return [(item, None) for item in value]
+    raise InputError(
+        f"{p}: the top-level value must be a {what} object or a list of them, got {_show(value)}"
+    )
+
+
+def _where(path: PathLike, what: str, index: int, d: Mapping[str, Any], line: int | None) -> str:
+    where = f"{Path(path)}, "
+    if line is not None:
+        where += f"line {line}, "
+    where += f"{what} {index}"
+    name = d.get("name")
+    if isinstance(name, str) and name:
+        where += f" ({name!r})"
+    return where
+
+
+def _write_records(path: PathLike, records: Iterable[dict[str, Any]]) -> None:
+    p = Path(path)
+    # allow_nan=False: NaN/Infinity are not JSON; other tools would reject the file.
+    lines = [json.dumps(r, allow_nan=False) for r in records]
+    text = "".join(line + "\n" for line in lines) if _is_jsonl(p) else _json_list(lines)
+    if p.is_dir():  # else the rename below would blame the temporary file
+        raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(p))
+    p.parent.mkdir(parents=True, exist_ok=True)
+    # Write then rename so an interrupted run never leaves a truncated file behind.
+    # (Not tempfile.mkstemp: its 0600 mode would survive the rename.)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    try:
+        with tmp.open("w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, p)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _json_list(lines: list[str]) -> str:
+    # One object per line inside the list: valid JSON that still diffs and greps well.
+    if not lines:
+        return "[]\n"
+    return "[\n" + ",\n".join(lines) + "\n]\n"
+
+
+def load_instances(path: PathLike) -> list[Instance]:
+    """Read and validate the instances of a ``.json`` or ``.jsonl`` file.
+
+    An instance without a name is named ``"<file stem>#<index>"`` (0-based index).
+
+    Raises:
+        InputError: for any malformed content, naming file, instance and field.
+        FileNotFoundError, IsADirectoryError, PermissionError: from opening ``path``.
+    """
+    stem = Path(path).stem
+    return [
+        instance_from_dict(d, _where(path, "instance", i, d, line), default_name=f"{stem}#{i}")
+        for i, (d, line) in enumerate(_read_records(path, "instance"))
+    ]
+
+
+def save_instances(path: PathLike, instances: Iterable[Instance]) -> None:
+    """Write instances as JSON Lines for ``.jsonl`` paths, a JSON list otherwise.
+
+    Writing no instances is allowed, but :func:`load_instances` rejects the
+    resulting empty file: an empty input is almost always a mistake upstream.
+    """
+    _write_records(path, (instance_to_dict(inst) for inst in instances))
+
+
+def load_solutions(path: PathLike) -> list[Solution]:
+    """Read and validate the solutions of a ``.json`` or ``.jsonl`` file (types only)."""
+    return [
+        solution_from_dict(d, _where(path, "solution", i, d, line))
+        for i, (d, line) in enumerate(_read_records(path, "solution"))
+    ]
+
+
+def save_solutions(path: PathLike, solutions: Iterable[Solution]) -> None:
+    """Write solutions as JSON Lines for ``.jsonl`` paths, a JSON list otherwise."""
+    _write_records(path, (solution_to_dict(s) for s in solutions))

@@ -1,0 +1,63 @@
+"""Map real-unit instances to the unit square the models were trained on.
+
+The models see instances in about [0, 1]^2 (paper Section V-A). A real instance is
+translated so the bounding box of depot + tasks starts at the origin and then every
+coordinate *and* the maximum distance are multiplied by one factor
+``s = 1 / extent``, ``extent`` being the longer side of that box. A single factor
+scales every route length by exactly ``s``, so feasibility is unchanged (up to
+float round-off, which the checker's tolerance covers). When the box is a point
+(no tasks, or all tasks on the depot) ``s = 2 / D`` so that ``D`` becomes 2, the
+training distance.
+
+Route indices are unchanged by normalisation, so a solution found on the
+normalised instance is a solution of the original one; :func:`restore_solution`
+recomputes its objective and lengths in the original units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from models.problem.checker import evaluate_routes
+from models.problem.instance import InputError, Instance, Solution
+
+
+def normalise(instance: Instance) -> tuple[Instance, float]:
+    """The normalised copy of ``instance`` and the scale factor ``s`` applied.
+
+    Returns:
+        (normalised, s): ``normalised`` has depot [2] and tasks [n_tasks, 2] in
+        [0, 1]^2 with ``max_distance * s``; prizes, ``n_uavs`` and name are unchanged.
+
+    Raises:
+        InputError: if the extent is so small that ``s`` overflows.
+    """
+    points = np.vstack([instance.depot[None, :], instance.tasks])  # [n_tasks + 1, 2]
+    lo = points.min(axis=0)
+    extent = float((points.max(axis=0) - lo).max())
+    s = 1.0 / extent if extent > 0 else 2.0 / instance.max_distance
+    max_distance = instance.max_distance * s
+    if not (np.isfinite(s) and np.isfinite(max_distance) and max_distance > 0):
+        where = f"instance {instance.name!r}" if instance.name else "instance"
+        raise InputError(
+            f"{where}: cannot normalise: extent {extent:g} and max_distance "
+            f"{instance.max_distance:g} give scale factor {s:g}"
+        )
+    normalised = Instance(
+        depot=(instance.depot - lo) * s,
+        tasks=(instance.tasks - lo) * s,
+        n_uavs=instance.n_uavs,
+        max_distance=max_distance,
+        prizes=instance.prizes,
+        name=instance.name,
+    )
+    return normalised, s
+
+
+def restore_solution(original: Instance, solution: Solution) -> Solution:
+    """``solution`` (found on the normalised instance) with its objective and route
+    lengths recomputed on ``original``, in the original units."""
+    objective, lengths = evaluate_routes(original, solution.routes)
+    return dataclasses.replace(solution, objective=objective, route_lengths=lengths)

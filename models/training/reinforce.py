@@ -1,0 +1,184 @@
+"""REINFORCE with a baseline (paper eq. 19), for either layer.
+
+loss = mean over instances and samples of (cost - baseline) * log p(solution).
+
+The trainer owns the optimiser (Adam with a per-epoch exponential learning-rate
+decay and gradient-norm clipping), the baseline and every random generator it uses,
+so that :meth:`ReinforceTrainer.state_dict` captures everything needed to resume an
+interrupted training exactly. It never reseeds a generator: the authors' code
+reseeds inside its cost function, which makes every epoch reuse the same instances.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any, Generic
+
+import numpy as np
+import torch
+from torch import nn
+
+from models.training.baselines import Baseline
+from models.training.protocols import BatchT, Dataset
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Adam settings of one layer (paper V-A: lower 1e-4/1.0/1.0, upper 1e-4/0.995/3.0)."""
+
+    lr: float = 1e-4
+    lr_decay: float = 1.0
+    max_grad_norm: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ValueError(f"optim: lr must be > 0, got {self.lr}")
+        if not 0 < self.lr_decay <= 1:
+            raise ValueError(f"optim: lr_decay must be in (0, 1], got {self.lr_decay}")
+        if self.max_grad_norm <= 0:
+            raise ValueError(f"optim: max_grad_norm must be > 0, got {self.max_grad_norm}")
+
+
+@dataclass(frozen=True)
+class EpochStats:
+    """One epoch of training; the names are the metric names under a layer prefix."""
+
+    epoch: int
+    cost: float
+    loss: float
+    grad_norm: float
+    lr: float
+    instances: int
+    seconds: float
+    baseline_updated: bool
+    baseline_p_value: float | None
+    candidate_cost: float | None
+    baseline_cost: float | None
+
+    def metrics(self, prefix: str) -> dict[str, float]:
+        """Namespaced scalar metrics, e.g. ``lower/cost``, ``baseline/p_value``."""
+        m = {
+            f"{prefix}/cost": self.cost,
+            f"{prefix}/loss": self.loss,
+            f"{prefix}/grad_norm": self.grad_norm,
+            f"{prefix}/lr": self.lr,
+            f"{prefix}/instances_per_s": self.instances / max(self.seconds, 1e-9),
+            f"{prefix}/baseline_updated": float(self.baseline_updated),
+        }
+        if self.baseline_p_value is not None:
+            m[f"{prefix}/baseline_p_value"] = self.baseline_p_value
+        if self.candidate_cost is not None:
+            m[f"{prefix}/candidate_eval_cost"] = self.candidate_cost
+        return m
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+BatchCallback = Callable[[int, int, float], None]  # (batches done, batches total, cost)
+
+
+class ReinforceTrainer(Generic[BatchT]):
+    def __init__(
+        self,
+        policy: nn.Module,
+        baseline: Baseline[BatchT],
+        optim: OptimConfig,
+        seed: int,
+    ) -> None:
+        self.policy = policy
+        self.baseline = baseline
+        self.optim_config = optim
+        self.optimizer = torch.optim.Adam(policy.parameters(), lr=optim.lr)
+        decay = optim.lr_decay
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, lambda epoch: decay**epoch
+        )
+        device = next(policy.parameters()).device
+        self.generator = torch.Generator(device=device)
+        self.generator.manual_seed(seed)
+        self.shuffle_rng = np.random.default_rng(seed)
+        self.epoch = 0
+        self.batches_done = 0
+
+    def train_epoch(
+        self,
+        dataset: Dataset[BatchT],
+        batch_size: int,
+        on_batch: BatchCallback | None = None,
+    ) -> EpochStats:
+        """One pass over ``dataset`` in shuffled mini-batches, then the baseline's epoch end."""
+        if batch_size < 1:
+            raise ValueError("batch_size must be >= 1")
+        start_t = time.perf_counter()
+        precomputed = self.baseline.prepare_epoch(dataset, batch_size)
+        order = self.shuffle_rng.permutation(len(dataset))
+        n_batches = math.ceil(len(order) / batch_size)
+        self.policy.train()
+        lr = self.optimizer.param_groups[0]["lr"]
+        sum_cost = sum_loss = sum_norm = 0.0
+        for k in range(n_batches):
+            idx = order[k * batch_size : (k + 1) * batch_size]
+            batch = dataset.batch(idx)
+            rollout = self.policy(batch, "sample", self.baseline.samples, self.generator)
+            cost, ll = rollout.cost, rollout.log_likelihood
+            bl = self.baseline.eval(
+                cost, None if precomputed is None else precomputed[torch.from_numpy(idx)]
+            )
+            loss = ((cost - bl).detach() * ll).mean()
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            norm = nn.utils.clip_grad_norm_(self.policy.parameters(), self.optim_config.max_grad_norm)
+            self.optimizer.step()
+            c = float(cost.mean())
+            sum_cost += c * len(idx)
+            sum_loss += float(loss.detach()) * len(idx)
+            sum_norm += float(norm)
+            self.batches_done += 1
+            if on_batch is not None:
+                on_batch(k + 1, n_batches, c)
+        report = self.baseline.epoch_end(self.policy, self.epoch)  # type: ignore[arg-type]
+        self.scheduler.step()
+        stats = EpochStats(
+            epoch=self.epoch,
+            cost=sum_cost / max(len(order), 1),
+            loss=sum_loss / max(len(order), 1),
+            grad_norm=sum_norm / max(n_batches, 1),
+            lr=lr,
+            instances=len(order),
+            seconds=time.perf_counter() - start_t,
+            baseline_updated=report.updated,
+            baseline_p_value=report.p_value,
+            candidate_cost=report.candidate_cost,
+            baseline_cost=report.baseline_cost,
+        )
+        self.epoch += 1
+        return stats
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume: weights, optimiser, baseline, RNGs, epoch."""
+        return {
+            "policy": self.policy.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "baseline": self.baseline.state_dict(),
+            "generator": self.generator.get_state(),
+            "shuffle_rng": self.shuffle_rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "epoch": self.epoch,
+            "batches_done": self.batches_done,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.policy.load_state_dict(state["policy"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.baseline.load_state_dict(state["baseline"])
+        self.generator.set_state(state["generator"])
+        self.shuffle_rng.bit_generator.state = state["shuffle_rng"]
+        torch.set_rng_state(state["torch_rng"])
+        self.epoch = int(state["epoch"])
+        self.batches_done = int(state["batches_done"])

@@ -1,0 +1,68 @@
+"""``dldrl solve``: solve instances with a named method and write checked-format solutions."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+from models.problem.instance import InputError, Instance, Solution
+from models.problem.io import load_instances, save_solutions
+from pipeline.commands.argtypes import int_at_least
+
+log = logging.getLogger(__name__)
+
+Solver = Callable[[list[Instance], argparse.Namespace], list[Solution]]
+
+
+def _solve_am(instances: list[Instance], args: argparse.Namespace) -> list[Solution]:
+    from models.lower.solve import solve_single_uav
+    from pipeline.pretrain_lower import load_lower_model
+
+    if args.model is None:
+        raise InputError("--method am needs --model CHECKPOINT")
+    model = load_lower_model(args.model, args.device)
+    gen = torch.Generator(device=args.device)
+    gen.manual_seed(args.seed)
+    return solve_single_uav(
+        model, instances, args.decode, args.samples, args.batch_size, gen, method="am"
+    )
+
+
+#: Method name -> solver. Later layers and baselines register here.
+METHODS: dict[str, Solver] = {"am": _solve_am}
+
+
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = subparsers.add_parser(
+        "solve",
+        help="solve instances with a method and write solutions",
+        description="Solve every instance of INSTANCES and write one solution per instance.",
+    )
+    p.add_argument("instances", type=Path, metavar="INSTANCES")
+    p.add_argument("--method", required=True, choices=sorted(METHODS))
+    p.add_argument("--model", help="model checkpoint path")
+    p.add_argument("--decode", choices=["greedy", "sampling"], default="greedy")
+    p.add_argument("--samples", type=int_at_least(1), default=1280, metavar="K",
+                   help="samples per instance with --decode sampling (default 1280)")
+    p.add_argument("--batch-size", type=int_at_least(1), default=256,
+                   help="instances per forward pass (divided by K when sampling)")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="sampling seed")
+    p.add_argument("--device", default="cpu", help="cpu or cuda[:k]")
+    p.add_argument("--out", type=Path, required=True, metavar="SOLUTIONS")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.device != "cpu" and not torch.cuda.is_available():
+        raise InputError(f"--device {args.device}: CUDA is not available on this machine")
+    instances = load_instances(args.instances)
+    solutions = METHODS[args.method](instances, args)
+    save_solutions(args.out, solutions)
+    total = sum(s.time_s for s in solutions)
+    mean = sum(s.objective for s in solutions) / max(len(solutions), 1)
+    print(f"solved {len(solutions)} instances with {args.method}: mean objective {mean:.4f}, "
+          f"{total / max(len(solutions), 1):.4f} s per instance -> {args.out}")
+    return 0
