@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 
-import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
@@ -32,11 +31,11 @@ class MaskedBatchNorm(nn.Module):
         b, n, d = x.shape
         flat = x.reshape(b * n, d)
         if node_valid is None:
-            return self.bn(flat).view(b, n, d)
+            out: Tensor = self.bn(flat)
+            return out.view(b, n, d)
         idx = node_valid.reshape(-1).nonzero().squeeze(1)
         normed = self.bn(flat.index_select(0, idx))
-        out = flat.new_zeros(flat.shape).index_copy(0, idx, normed)
-        return out.view(b, n, d)
+        return flat.new_zeros(flat.shape).index_copy(0, idx, normed).view(b, n, d)
 
 
 class MultiHeadAttention(nn.Module):
@@ -64,7 +63,8 @@ class MultiHeadAttention(nn.Module):
         y = F.scaled_dot_product_attention(
             q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2), attn_mask=attn_mask
         )
-        return self.out(y.transpose(1, 2).reshape(b, n, d))
+        out: Tensor = self.out(y.transpose(1, 2).reshape(b, n, d))
+        return out
 
 
 class AttentionLayer(nn.Module):
@@ -77,13 +77,16 @@ class AttentionLayer(nn.Module):
 
     def forward(self, h: Tensor, node_valid: Tensor | None, attn_mask: Tensor | None) -> Tensor:
         h = self.bn1(h + self.mha(h, attn_mask), node_valid)
-        return self.bn2(h + self.ff(h), node_valid)
+        out: Tensor = self.bn2(h + self.ff(h), node_valid)
+        return out
 
 
 class Encoder(nn.Module):
     """L attention layers over already-embedded nodes."""
 
-    def __init__(self, dim: int = 128, n_heads: int = 8, n_layers: int = 3, ff_hidden: int = 512):
+    def __init__(
+        self, dim: int = 128, n_heads: int = 8, n_layers: int = 3, ff_hidden: int = 512
+    ) -> None:
         super().__init__()
         self.layers = nn.ModuleList(
             [AttentionLayer(dim, n_heads, ff_hidden) for _ in range(n_layers)]

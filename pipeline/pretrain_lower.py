@@ -52,7 +52,9 @@ def make_baseline(
             problem.n_tasks, cfg.eval_size, derive_seed(seed, EVAL_SET_KEY, k), problem.max_distance
         )
 
-    return WarmupBaseline(RolloutBaseline(model, eval_set, cfg.alpha), cfg.warmup_epochs, cfg.exp_beta)
+    return WarmupBaseline(
+        RolloutBaseline(model, eval_set, cfg.alpha), cfg.warmup_epochs, cfg.exp_beta
+    )
 
 
 @dataclass
@@ -108,8 +110,12 @@ class LowerPretrainer:
         epoch = self.trainer.epoch
         data = self.epoch_data(epoch)
         per_step = max(1, self.config.train.batch_size // self.trainer.baseline.samples)
-        bar = tqdm(total=-(-len(data) // per_step), desc=f"lower epoch {epoch}",
-                   disable=not progress, leave=False)
+        bar = tqdm(
+            total=-(-len(data) // per_step),
+            desc=f"lower epoch {epoch}",
+            disable=not progress,
+            leave=False,
+        )
 
         def on_batch(done: int, total: int, cost: float) -> None:
             bar.update(1)
@@ -172,8 +178,12 @@ def run_pretraining(
             f.write(json.dumps(row) + "\n")
         log.info(
             "epoch %d: seen %d, train cost %.3f, val greedy %.3f, p=%s, %.0fs",
-            row["epoch"], row["instances_seen"], row["lower/cost"],
-            row["lower/val_greedy_objective"], row.get("lower/baseline_p_value"), row["wall_s"],
+            row["epoch"],
+            row["instances_seen"],
+            row["lower/cost"],
+            row["lower/val_greedy_objective"],
+            row.get("lower/baseline_p_value"),
+            row["wall_s"],
         )
         if on_epoch is not None:
             on_epoch(row)
@@ -186,9 +196,7 @@ def load_lower_model(path: str | Path, device: str = "cpu") -> AttentionModel:
     """The lower model of a (training or exported) checkpoint, in eval mode."""
     ckpt = load_checkpoint(path, device)
     if ckpt.get("layer") != "lower":
-        raise CheckpointError(
-            f"{path}: not a lower-layer checkpoint (layer={ckpt.get('layer')!r})"
-        )
+        raise CheckpointError(f"{path}: not a lower-layer checkpoint (layer={ckpt.get('layer')!r})")
     cfg = from_dict(LowerModelConfig, ckpt["model_config"], "checkpoint.model_config")
     model = AttentionModel(cfg).to(device)
     model.load_state_dict(ckpt["model"])

@@ -62,12 +62,14 @@ class LowerRollout:
 
     def best(self) -> LowerRollout:
         """Keep the lowest-cost of the S samples per subproblem (S becomes 1)."""
-        idx = self.cost.argmin(dim=1, keepdim=True)
-        pick = lambda t: t.gather(1, idx.view(-1, 1, *([1] * (t.dim() - 2))).expand(  # noqa: E731
-            -1, 1, *t.shape[2:]
-        ))
-        return LowerRollout(pick(self.cost), pick(self.log_likelihood), pick(self.actions),
-                            pick(self.length))
+        rows = torch.arange(self.cost.shape[0], device=self.cost.device)[:, None]
+        idx = self.cost.argmin(dim=1, keepdim=True)  # [B, 1]
+        return LowerRollout(
+            self.cost[rows, idx],
+            self.log_likelihood[rows, idx],
+            self.actions[rows, idx],
+            self.length[rows, idx],
+        )
 
 
 class AttentionModel(nn.Module):
@@ -90,7 +92,8 @@ class AttentionModel(nn.Module):
         coords = batch.coords.to(torch.float32)
         depot = self.embed_depot(coords[:, :1])
         tasks = self.embed_task(torch.cat([coords[:, 1:], batch.prizes[:, 1:, None]], dim=-1))
-        return self.encoder(torch.cat([depot, tasks], dim=1), batch.node_valid)
+        emb: Tensor = self.encoder(torch.cat([depot, tasks], dim=1), batch.node_valid)
+        return emb
 
     # -- decoder ---------------------------------------------------------------
     def forward(

@@ -6,7 +6,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from models.lower.subproblems import Layout, Subproblem, SubproblemBatch, pad_subproblems, uniform_batch
+from models.lower.subproblems import (
+    Layout,
+    Subproblem,
+    SubproblemBatch,
+    pad_subproblems,
+    uniform_batch,
+)
 from models.problem.generate import uniform_coords
 from models.problem.instance import FloatArray
 

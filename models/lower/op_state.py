@@ -60,13 +60,16 @@ class OPState(NamedTuple):
     def _from_prev(self) -> Tensor:
         """[B, n+1] float64 distance from the current node to every node."""
         cur = self.coords.gather(1, self.prev[:, None, None].expand(-1, 1, 2))
-        return (self.coords - cur).norm(dim=-1)
+        dist: Tensor = (self.coords - cur).norm(dim=-1)
+        return dist
 
     def mask(self) -> Tensor:
         """[B, n+1] bool, True where the node may NOT be chosen now."""
         # A task is reachable only if we can go there and still return within D;
         # computed in float64 so the decoder never disagrees with the checker.
-        too_far = self.length[:, None] + self._from_prev() + self.to_depot > self.max_length[:, None]
+        too_far = (
+            self.length[:, None] + self._from_prev() + self.to_depot > self.max_length[:, None]
+        )
         infeasible = self.visited | too_far | self.finished[:, None]
         # The depot is always allowed (Kool): we do not hard-code that returning early
         # is suboptimal, and it is the only move once the route is finished.

@@ -73,10 +73,12 @@ class SubproblemBatch:
 
     def to(self, device: torch.device | str) -> SubproblemBatch:
         return SubproblemBatch(
-            *(t.to(device) for t in (self.coords, self.prizes, self.node_valid)),
-            self.choosable.to(device),
-            self.max_length.to(device),
-            self.task_ids.to(device),
+            coords=self.coords.to(device),
+            prizes=self.prizes.to(device),
+            node_valid=self.node_valid.to(device),
+            choosable=self.choosable.to(device),
+            max_length=self.max_length.to(device),
+            task_ids=self.task_ids.to(device),
         )
 
     def index(self, idx: Tensor) -> SubproblemBatch:

@@ -31,9 +31,7 @@ from torch import Tensor
 from models.training.protocols import BatchT, Dataset, Policy
 
 
-def greedy_costs(
-    policy: Policy[BatchT], dataset: Dataset[BatchT], batch_size: int
-) -> np.ndarray:
+def greedy_costs(policy: Policy[BatchT], dataset: Dataset[BatchT], batch_size: int) -> np.ndarray:
     """[len(dataset)] float64 greedy costs, decoded in eval mode without gradients."""
     was_training = policy.training
     policy.eval()
@@ -165,8 +163,7 @@ class RolloutBaseline(Baseline[BatchT]):
         report = self.challenge(policy)
         if report.p_value is not None and report.p_value < self.alpha:
             self.set_policy(policy, epoch)
-            return EpochEndReport(True, report.p_value, report.candidate_cost,
-                                  report.baseline_cost)
+            return EpochEndReport(True, report.p_value, report.candidate_cost, report.baseline_cost)
         return report
 
     def state_dict(self) -> dict[str, Any]:

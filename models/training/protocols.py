@@ -10,6 +10,7 @@ from torch import Tensor
 
 BatchT = TypeVar("BatchT")
 BatchT_co = TypeVar("BatchT_co", covariant=True)
+BatchT_contra = TypeVar("BatchT_contra", contravariant=True)
 
 
 class RolloutLike(Protocol):
@@ -22,14 +23,14 @@ class RolloutLike(Protocol):
         ...
 
 
-class Policy(Protocol[BatchT]):
+class Policy(Protocol[BatchT_contra]):
     """A policy decodes S solutions per instance and reports their costs."""
 
     training: bool
 
     def __call__(
         self,
-        batch: BatchT,
+        batch: BatchT_contra,
         decode: str = ...,
         samples: int = ...,
         generator: torch.Generator | None = ...,

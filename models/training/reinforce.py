@@ -131,7 +131,9 @@ class ReinforceTrainer(Generic[BatchT]):
             loss = ((cost - bl).detach() * ll).mean()
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            norm = nn.utils.clip_grad_norm_(self.policy.parameters(), self.optim_config.max_grad_norm)
+            norm = nn.utils.clip_grad_norm_(
+                self.policy.parameters(), self.optim_config.max_grad_norm
+            )
             self.optimizer.step()
             c = float(cost.mean())
             sum_cost += c * len(idx)
@@ -140,7 +142,7 @@ class ReinforceTrainer(Generic[BatchT]):
             self.batches_done += 1
             if on_batch is not None:
                 on_batch(k + 1, n_batches, c)
-        report = self.baseline.epoch_end(self.policy, self.epoch)  # type: ignore[arg-type]
+        report = self.baseline.epoch_end(self.policy, self.epoch)
         self.scheduler.step()
         stats = EpochStats(
             epoch=self.epoch,

@@ -6,8 +6,8 @@ import argparse
 import logging
 from pathlib import Path
 
-from pipeline.commands.argtypes import positive_float
 from models.problem.instance import InputError
+from pipeline.commands.argtypes import positive_float
 from pipeline.config import PretrainConfig, load_config
 
 log = logging.getLogger(__name__)
@@ -34,10 +34,18 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--config is needed unless --resume finds the checkpoint --out")
     config = load_config(args.config, PretrainConfig) if args.config else None
     logging.getLogger("pipeline.pretrain_lower").setLevel(logging.INFO)
-    run_ = run_pretraining(config, args.out, args.resume, args.max_minutes, not args.no_progress,
-                           on_epoch=lambda row: print(
-                               f"epoch {row['epoch']}: seen {row['instances_seen']}, "
-                               f"val greedy {row['lower/val_greedy_objective']:.3f}, "
-                               f"{row['wall_s']:.0f} s", flush=True))
+    run_ = run_pretraining(
+        config,
+        args.out,
+        args.resume,
+        args.max_minutes,
+        not args.no_progress,
+        on_epoch=lambda row: print(
+            f"epoch {row['epoch']}: seen {row['instances_seen']}, "
+            f"val greedy {row['lower/val_greedy_objective']:.3f}, "
+            f"{row['wall_s']:.0f} s",
+            flush=True,
+        ),
+    )
     print(f"checkpoint {args.out}: epoch {run_.trainer.epoch}, {run_.instances_seen} instances")
     return 0

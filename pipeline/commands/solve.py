@@ -46,10 +46,19 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.add_argument("--method", required=True, choices=sorted(METHODS))
     p.add_argument("--model", help="model checkpoint path")
     p.add_argument("--decode", choices=["greedy", "sampling"], default="greedy")
-    p.add_argument("--samples", type=int_at_least(1), default=1280, metavar="K",
-                   help="samples per instance with --decode sampling (default 1280)")
-    p.add_argument("--batch-size", type=int_at_least(1), default=256,
-                   help="instances per forward pass (divided by K when sampling)")
+    p.add_argument(
+        "--samples",
+        type=int_at_least(1),
+        default=1280,
+        metavar="K",
+        help="samples per instance with --decode sampling (default 1280)",
+    )
+    p.add_argument(
+        "--batch-size",
+        type=int_at_least(1),
+        default=256,
+        help="instances per forward pass (divided by K when sampling)",
+    )
     p.add_argument("--seed", type=int_at_least(0), default=0, help="sampling seed")
     p.add_argument("--device", default="cpu", help="cpu or cuda[:k]")
     p.add_argument("--out", type=Path, required=True, metavar="SOLUTIONS")
@@ -63,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
     save_solutions(args.out, solutions)
     total = sum(s.time_s for s in solutions)
     mean = sum(s.objective for s in solutions) / max(len(solutions), 1)
-    print(f"solved {len(solutions)} instances with {args.method}: mean objective {mean:.4f}, "
-          f"{total / max(len(solutions), 1):.4f} s per instance -> {args.out}")
+    print(
+        f"solved {len(solutions)} instances with {args.method}: mean objective {mean:.4f}, "
+        f"{total / max(len(solutions), 1):.4f} s per instance -> {args.out}"
+    )
     return 0

@@ -1,0 +1,94 @@
+"""REINFORCE training: exact resume, and learning on a tiny CPU budget."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from models.lower.attention_model import LowerModelConfig
+from models.training.baselines import greedy_costs
+from models.training.reinforce import OptimConfig
+from pipeline.config import BaselineConfig, PretrainConfig, ProblemConfig, TrainConfig
+from pipeline.pretrain_lower import LowerPretrainer, run_pretraining
+from storage.checkpoints import load_checkpoint
+
+SMALL = LowerModelConfig(embed_dim=32, n_heads=4, n_layers=2, ff_hidden=64)
+
+
+def _config(kind: str = "rollout", epochs: int = 3) -> PretrainConfig:
+    return PretrainConfig(
+        problem=ProblemConfig(n_tasks=8),
+        lower_model=SMALL,
+        optim=OptimConfig(lr=1e-3),
+        baseline=BaselineConfig(kind=kind, eval_size=64, samples=4),  # type: ignore[arg-type]
+        train=TrainConfig(epochs=epochs, epoch_size=128, batch_size=32, val_size=64, seed=3),
+    )
+
+
+@pytest.mark.parametrize("kind", ["rollout", "shared", "exponential"])
+def test_stopped_and_resumed_run_equals_uninterrupted(tmp_path, kind):
+    cfg = _config(kind)
+    full = run_pretraining(cfg, tmp_path / "full.pt", progress=False)
+    first = tmp_path / "part.pt"
+    run_pretraining(
+        dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, epochs=1)),
+        first,
+        progress=False,
+    )
+    # Resume with the original epoch count: the checkpoint's config says epochs=1,
+    # so continue the stored run by hand as a restarted process would.
+    resumed = LowerPretrainer.resume(first)
+    resumed.config = cfg
+    while resumed.trainer.epoch < cfg.train.epochs:
+        resumed.train_epoch(progress=False)
+    keys = ("lower/loss", "lower/cost", "lower/val_greedy_objective", "lower/grad_norm")
+    assert [[r[k] for k in keys] for r in full.history] == [
+        [r[k] for k in keys] for r in resumed.history
+    ]
+    for a, b in zip(
+        full.model.state_dict().values(), resumed.model.state_dict().values(), strict=True
+    ):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_checkpoint_holds_everything_needed_to_resume(tmp_path):
+    run_pretraining(_config(epochs=1), tmp_path / "c.pt", progress=False)
+    ckpt = load_checkpoint(tmp_path / "c.pt")
+    assert ckpt["layer"] == "lower"
+    assert set(ckpt["trainer"]) >= {
+        "policy",
+        "optimizer",
+        "scheduler",
+        "baseline",
+        "generator",
+        "shuffle_rng",
+        "torch_rng",
+        "epoch",
+    }
+    assert ckpt["trainer"]["epoch"] == 1
+    assert len(ckpt["history"]) == 1
+    assert (tmp_path / "c.curve.jsonl").read_text().count("\n") == 1
+
+
+def test_tiny_training_improves_greedy_objective():
+    """Under a minute on 2 CPU cores: training must beat the untrained model clearly."""
+    torch.set_num_threads(2)
+    cfg = PretrainConfig(
+        problem=ProblemConfig(n_tasks=20),
+        lower_model=SMALL,
+        optim=OptimConfig(lr=1e-3),
+        baseline=BaselineConfig(kind="rollout", eval_size=256),
+        train=TrainConfig(epochs=10, epoch_size=1024, batch_size=64, val_size=256, seed=0),
+    )
+    run = LowerPretrainer.create(cfg)
+    test_set = run.validation_set()
+    before = -float(greedy_costs(run.model, test_set, 256).mean())
+    while run.trainer.epoch < cfg.train.epochs:
+        run.train_epoch(progress=False)
+    after = -float(greedy_costs(run.model, test_set, 256).mean())
+    # Measured with these seeds (8 epochs): 5.13 before, 7.11 after, in 5-15 s.
+    # Kool's AM reaches 10.27 on OP20; a random feasible route gets far less.
+    assert after >= before + 1.0, (before, after)
+    assert after >= 6.5, (before, after)
