@@ -20,7 +20,7 @@ from models.problem.instance import InputError
 
 logger = logging.getLogger(__name__)
 
-COMMANDS = ["generate", "check", "solve", "pretrain"]
+COMMANDS = ["generate", "check", "solve", "pretrain", "its"]
 
 RunFn = Callable[[argparse.Namespace], int]
 
@@ -79,7 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(run(args))
     except InputError as exc:
         return _error(str(exc))
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+    except OSError as exc:  # a missing input, an --out under a regular file, a full disk
         return _error(f"{exc.filename}: {exc.strerror}" if exc.filename else str(exc))
     except KeyboardInterrupt:
         _error("interrupted")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 import types
 import typing
@@ -16,10 +17,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
+import torch
+
 from models.lower.attention_model import LowerModelConfig
 from models.lower.subproblems import LAYOUTS
 from models.problem.instance import InputError
 from models.training.reinforce import OptimConfig
+from models.upper.allocation_model import UpperModelConfig
+from pipeline.its_schedule import ITSConfig
 
 T = TypeVar("T")
 
@@ -29,6 +34,24 @@ class ConfigError(InputError):
 
 
 BaselineKind = Literal["rollout", "exponential", "shared"]
+
+#: ``cpu``, ``cuda`` or ``cuda:<k>``: the devices a run may name.
+DEVICE_PATTERN = re.compile(r"cpu|cuda(:\d+)?")
+
+
+def require_device(device: str, where: str) -> None:
+    """Raise :class:`ConfigError` unless this machine has ``device``."""
+    if not DEVICE_PATTERN.fullmatch(device):
+        raise ConfigError(f"{where}: device must be 'cpu' or 'cuda[:k]', got {device!r}")
+    if device == "cpu":
+        return
+    if not torch.cuda.is_available():
+        raise ConfigError(f"{where} {device}: CUDA is not available on this machine")
+    index = torch.device(device).index or 0
+    if index >= torch.cuda.device_count():
+        raise ConfigError(
+            f"{where} {device}: this machine has {torch.cuda.device_count()} CUDA device(s)"
+        )
 
 
 @dataclass(frozen=True)
@@ -94,7 +117,7 @@ class TrainConfig:
             raise ValueError("train: threads must be >= 0 (0 = torch default)")
         if self.layout not in LAYOUTS:
             raise ValueError(f"train: layout must be one of {LAYOUTS}")
-        if not (self.device == "cpu" or self.device.startswith("cuda")):
+        if not DEVICE_PATTERN.fullmatch(self.device):
             raise ValueError(f"train: device must be 'cpu' or 'cuda[:k]', got {self.device!r}")
 
 
@@ -143,15 +166,37 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     return value
 
 
-def from_dict(cls: type[T], data: dict[str, Any], where: str = "config") -> T:
-    """Build dataclass ``cls`` from ``data``; unknown keys and bad types are errors."""
+def _field_default(f: dataclasses.Field[Any]) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
+
+
+def from_dict(cls: type[T], data: dict[str, Any], where: str = "config", base: Any = None) -> T:
+    """Build dataclass ``cls`` from ``data``; unknown keys and bad types are errors.
+
+    Keys that ``data`` leaves out keep their defaults, and a nested table overrides
+    only the keys it names: ``[upper.optim] lr = 1e-3`` keeps the upper layer's own
+    default decay and clipping instead of falling back to another section's.
+    """
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(fields)}")
     hints = typing.get_type_hints(cls)
-    kwargs = {k: _coerce(v, hints[k], f"{where}.{k}") for k, v in data.items()}
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        tp, at = hints[key], f"{where}.{key}"
+        if dataclasses.is_dataclass(tp) and isinstance(value, dict):
+            sub = getattr(base, key) if base is not None else _field_default(fields[key])
+            kwargs[key] = from_dict(tp, value, at, sub)  # type: ignore[arg-type]
+        else:
+            kwargs[key] = _coerce(value, tp, at)
     try:
+        if base is not None:
+            return dataclasses.replace(base, **kwargs)  # type: ignore[no-any-return]
         return cls(**kwargs)
     except ValueError as exc:
         raise ConfigError(f"{where}: {exc}") from None
@@ -184,10 +229,90 @@ def load_config(path: str | Path, cls: type[T]) -> T:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"config file {str(p)!r} does not exist") from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"config file {str(p)!r} cannot be read: {exc}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {str(p)!r} is not valid TOML: {exc}") from None
     return from_dict(cls, data, where=p.name)
+
+
+@dataclass(frozen=True)
+class ITSProblemConfig:
+    """U{V}-N{N}: N uniform tasks, V UAVs, D. The lower layer pretrains on OP-n with
+    n = ``pretrain_tasks`` (0: N // V, the mean subset size)."""
+
+    n_tasks: int = 80
+    n_uavs: int = 4
+    max_distance: float = 2.0
+    pretrain_tasks: int = 0
+
+    def __post_init__(self) -> None:
+        if self.n_tasks < 1 or self.n_uavs < 1:
+            raise ValueError("problem: n_tasks and n_uavs must be >= 1")
+        if not (self.max_distance > 0 and math.isfinite(self.max_distance)):
+            raise ValueError("problem: max_distance must be > 0")
+        if self.pretrain_tasks < 0:
+            raise ValueError("problem: pretrain_tasks must be >= 0")
+
+    @property
+    def lower_tasks(self) -> int:
+        return self.pretrain_tasks or max(1, self.n_tasks // self.n_uavs)
+
+
+def _upper_optim() -> OptimConfig:
+    return OptimConfig(lr=1e-4, lr_decay=0.995, max_grad_norm=3.0)
+
+
+@dataclass(frozen=True)
+class LayerTrainConfig:
+    """How one layer is trained inside ITS: data per epoch, batch, optimiser, baseline."""
+
+    epoch_size: int = 1_280_000
+    batch_size: int = 512
+    val_size: int = 1000
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    baseline: BaselineConfig = field(default_factory=BaselineConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("epoch_size", "batch_size", "val_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1")
+
+
+def _upper_train() -> LayerTrainConfig:
+    return LayerTrainConfig(optim=_upper_optim())
+
+
+@dataclass(frozen=True)
+class ITSRunConfig:
+    """A whole DL-DRL training: both layers under the ITS schedule."""
+
+    problem: ITSProblemConfig = field(default_factory=ITSProblemConfig)
+    upper_model: UpperModelConfig = field(default_factory=UpperModelConfig)
+    lower_model: LowerModelConfig = field(default_factory=LowerModelConfig)
+    upper: LayerTrainConfig = field(default_factory=_upper_train)
+    lower: LayerTrainConfig = field(default_factory=LayerTrainConfig)
+    its: ITSConfig = field(default_factory=ITSConfig)
+    seed: int = 0
+    val_seed: int = 4321
+    device: str = "cpu"
+    threads: int = 0
+    layout: str = "compact"
+    lower_data_decode: str = "sample"
+
+    def __post_init__(self) -> None:
+        if self.upper_model.n_uavs != self.problem.n_uavs:
+            raise ValueError(
+                f"upper_model.n_uavs ({self.upper_model.n_uavs}) must equal problem.n_uavs "
+                f"({self.problem.n_uavs})"
+            )
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"layout must be one of {LAYOUTS}")
+        if self.lower_data_decode not in ("sample", "greedy"):
+            raise ValueError("lower_data_decode must be 'sample' or 'greedy'")
+        if self.threads < 0:
+            raise ValueError("threads must be >= 0")
+        if not DEVICE_PATTERN.fullmatch(self.device):
+            raise ValueError(f"device must be 'cpu' or 'cuda[:k]', got {self.device!r}")

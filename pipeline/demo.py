@@ -14,17 +14,19 @@ from pathlib import Path
 from pipeline.cli import main as dldrl
 
 ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "runs" / "demo"
+CONFIG = ROOT / "configs" / "pretrain_op20_tiny.toml"
 
 
-def main() -> int:
-    out = ROOT / "runs" / "demo"
+def main(out: Path = OUT, config: Path = CONFIG) -> int:
+    """Run the four demo commands, writing under ``out``; 0 or the first failing status."""
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "op20-demo.pt"
     steps = [
         [
             "pretrain",
             "--config",
-            str(ROOT / "configs" / "pretrain_op20_tiny.toml"),
+            str(config),
             "--out",
             str(ckpt),
             "--resume",

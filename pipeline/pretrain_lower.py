@@ -31,7 +31,14 @@ from models.training.baselines import (
     greedy_costs,
 )
 from models.training.reinforce import EpochStats, ReinforceTrainer
-from pipeline.config import BaselineConfig, PretrainConfig, ProblemConfig, from_dict, to_dict
+from pipeline.config import (
+    BaselineConfig,
+    PretrainConfig,
+    ProblemConfig,
+    from_dict,
+    require_device,
+    to_dict,
+)
 from storage.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 
 log = logging.getLogger(__name__)
@@ -40,7 +47,11 @@ EVAL_SET_KEY = 1_000_003  # keeps baseline evaluation sets apart from training e
 
 
 def make_baseline(
-    cfg: BaselineConfig, problem: ProblemConfig, model: AttentionModel, seed: int
+    cfg: BaselineConfig,
+    problem: ProblemConfig,
+    model: AttentionModel,
+    seed: int,
+    device: str = "cpu",
 ) -> Baseline[Any]:
     if cfg.kind == "exponential":
         return ExponentialBaseline(cfg.exp_beta)
@@ -49,7 +60,11 @@ def make_baseline(
 
     def eval_set(k: int) -> UniformOPDataset:
         return UniformOPDataset.generate(
-            problem.n_tasks, cfg.eval_size, derive_seed(seed, EVAL_SET_KEY, k), problem.max_distance
+            problem.n_tasks,
+            cfg.eval_size,
+            derive_seed(seed, EVAL_SET_KEY, k),
+            problem.max_distance,
+            device,
         )
 
     return WarmupBaseline(
@@ -69,11 +84,14 @@ class LowerPretrainer:
 
     @classmethod
     def create(cls, config: PretrainConfig) -> LowerPretrainer:
+        require_device(config.train.device, "train.device")
         if config.train.threads:
             torch.set_num_threads(config.train.threads)
         torch.manual_seed(config.train.seed)  # initial weights only
         model = AttentionModel(config.lower_model).to(config.train.device)
-        baseline = make_baseline(config.baseline, config.problem, model, config.train.seed)
+        baseline = make_baseline(
+            config.baseline, config.problem, model, config.train.seed, config.train.device
+        )
         trainer: ReinforceTrainer[Any] = ReinforceTrainer(
             model, baseline, config.optim, config.train.seed
         )
@@ -97,12 +115,14 @@ class LowerPretrainer:
 
     def validation_set(self) -> UniformOPDataset:
         p, t = self.config.problem, self.config.train
-        return UniformOPDataset.generate(p.n_tasks, t.val_size, t.val_seed, p.max_distance)
+        return UniformOPDataset.generate(
+            p.n_tasks, t.val_size, t.val_seed, p.max_distance, t.device
+        )
 
     def epoch_data(self, epoch: int) -> UniformOPDataset:
         p, t = self.config.problem, self.config.train
         return UniformOPDataset.generate(
-            p.n_tasks, t.epoch_size, derive_seed(t.seed, epoch), p.max_distance
+            p.n_tasks, t.epoch_size, derive_seed(t.seed, epoch), p.max_distance, t.device
         )
 
     def train_epoch(self, progress: bool = True) -> dict[str, Any]:
@@ -197,7 +217,16 @@ def load_lower_model(path: str | Path, device: str = "cpu") -> AttentionModel:
     ckpt = load_checkpoint(path, device)
     if ckpt.get("layer") != "lower":
         raise CheckpointError(f"{path}: not a lower-layer checkpoint (layer={ckpt.get('layer')!r})")
+    if "model_config" not in ckpt or "model" not in ckpt:
+        raise CheckpointError(f"{path}: lower-layer checkpoint without 'model_config' or 'model'")
     cfg = from_dict(LowerModelConfig, ckpt["model_config"], "checkpoint.model_config")
     model = AttentionModel(cfg).to(device)
-    model.load_state_dict(ckpt["model"])
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError as exc:  # missing, unexpected or mis-shaped weights
+        # torch lists every key on its own line; the command line reports one line.
+        detail = " ".join(str(exc).split())
+        if len(detail) > 300:
+            detail = detail[:300] + " ..."
+        raise CheckpointError(f"{path}: weights do not fit its model_config: {detail}") from None
     return model.eval()

@@ -4,12 +4,17 @@ A checkpoint is a plain dict of tensors and builtins (``format``, ``layer``, the
 model config, the model ``state_dict`` and, for training checkpoints, the trainer's
 full state: optimiser, baseline, RNG states, epoch). Whole modules are never pickled,
 and files are loaded with ``weights_only=True``.
+
+``torch.load`` does not verify the CRC-32 that the zip container stores for every
+record, so a flipped bit in a tensor would load silently as a different weight;
+:func:`load_checkpoint` checks those CRCs first.
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -31,15 +36,17 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     data = {"format": FORMAT, **payload}
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    # Not tempfile.mkstemp: its 0600 mode would survive the rename (as in
+    # models.problem.io). A random suffix keeps concurrent writers apart.
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:
-        with os.fdopen(fd, "wb") as f:
+        with tmp.open("xb") as f:
             torch.save(data, f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, p)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
     return p
 
@@ -49,6 +56,13 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     p = Path(path)
     if not p.is_file():
         raise CheckpointError(f"checkpoint {str(p)!r} does not exist")
+    try:
+        with zipfile.ZipFile(p) as zf:
+            bad = zf.testzip()  # reads every record and checks its CRC-32
+    except Exception as exc:  # zipfile raises several types for damaged headers
+        raise CheckpointError(f"checkpoint {str(p)!r} cannot be read: {exc}") from None
+    if bad is not None:
+        raise CheckpointError(f"checkpoint {str(p)!r} is corrupt: record {bad!r} fails its CRC")
     try:
         data = torch.load(p, map_location=map_location, weights_only=True)
     except Exception as exc:  # torch raises several types for corrupt files

@@ -41,8 +41,8 @@ class LowerModelConfig:
                 raise ValueError(f"lower model: {name} must be >= 1")
         if self.embed_dim % self.n_heads:
             raise ValueError("lower model: embed_dim must be divisible by n_heads")
-        if self.tanh_clip <= 0:
-            raise ValueError("lower model: tanh_clip must be > 0")
+        if not (self.tanh_clip > 0 and math.isfinite(self.tanh_clip)):
+            raise ValueError(f"lower model: tanh_clip must be finite and > 0, got {self.tanh_clip}")
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import torch
 
 from models.lower.subproblems import (
     Layout,
@@ -18,23 +19,34 @@ from models.problem.instance import FloatArray
 
 
 class UniformOPDataset:
-    """Uniform OP-n instances with unit prizes: coords [M, n+1, 2], depot at node 0."""
+    """Uniform OP-n instances with unit prizes: coords [M, n+1, 2], depot at node 0.
 
-    def __init__(self, coords: FloatArray, max_distance: float) -> None:
+    Batches are built on the CPU and moved to ``device``, the policy's device.
+    """
+
+    def __init__(
+        self, coords: FloatArray, max_distance: float, device: str | torch.device = "cpu"
+    ) -> None:
         self.coords = coords
         self.max_distance = max_distance
+        self.device = torch.device(device)
 
     @classmethod
     def generate(
-        cls, n_tasks: int, count: int, seed: int, max_distance: float = 2.0
+        cls,
+        n_tasks: int,
+        count: int,
+        seed: int,
+        max_distance: float = 2.0,
+        device: str | torch.device = "cpu",
     ) -> UniformOPDataset:
-        return cls(uniform_coords(seed, 0, count, n_tasks), max_distance)
+        return cls(uniform_coords(seed, 0, count, n_tasks), max_distance, device)
 
     def __len__(self) -> int:
         return int(self.coords.shape[0])
 
     def batch(self, idx: np.ndarray) -> SubproblemBatch:
-        return uniform_batch(self.coords[idx], self.max_distance)
+        return uniform_batch(self.coords[idx], self.max_distance).to(self.device)
 
 
 class SubproblemDataset:

@@ -91,6 +91,14 @@ class Instance:
     def n_tasks(self) -> int:
         return int(self.tasks.shape[0])
 
+    def __reduce__(self) -> tuple[type[Instance], tuple[object, ...]]:
+        # Rebuild through __init__: pickle restores numpy arrays writeable, which
+        # would make an unpickled instance (in a Ray worker, say) mutable.
+        return (
+            Instance,
+            (self.depot, self.tasks, self.n_uavs, self.max_distance, self.prizes, self.name),
+        )
+
     def with_name(self, name: str) -> Instance:
         return Instance(self.depot, self.tasks, self.n_uavs, self.max_distance, self.prizes, name)
 

@@ -131,6 +131,11 @@ class RolloutBaseline(Baseline[BatchT]):
         self.dataset = self.make_eval_dataset(self.eval_index)
         self.values = greedy_costs(self.policy, self.dataset, self.batch_size)
 
+    def revalue(self) -> None:
+        """Recompute the baseline's costs on the current evaluation set, e.g. after a
+        component the costs depend on (the lower layer) has changed."""
+        self.values = greedy_costs(self.policy, self.dataset, self.batch_size)
+
     def set_policy(self, policy: Policy[BatchT], epoch: int) -> None:
         self.policy.load_state_dict(copy.deepcopy(policy.state_dict()))
         self.replaced_at_epoch = epoch

@@ -38,7 +38,7 @@ class OptimConfig:
             raise ValueError(f"optim: lr must be > 0, got {self.lr}")
         if not 0 < self.lr_decay <= 1:
             raise ValueError(f"optim: lr_decay must be in (0, 1], got {self.lr_decay}")
-        if self.max_grad_norm <= 0:
+        if not self.max_grad_norm > 0:  # also rejects NaN, which makes every gradient NaN
             raise ValueError(f"optim: max_grad_norm must be > 0, got {self.max_grad_norm}")
 
 
@@ -88,11 +88,15 @@ class ReinforceTrainer(Generic[BatchT]):
         baseline: Baseline[BatchT],
         optim: OptimConfig,
         seed: int,
+        parameters: list[nn.Parameter] | None = None,
     ) -> None:
+        """``parameters`` defaults to all of the policy's; the upper layer passes only
+        its own so that the frozen lower model is not in the optimiser."""
         self.policy = policy
         self.baseline = baseline
         self.optim_config = optim
-        self.optimizer = torch.optim.Adam(policy.parameters(), lr=optim.lr)
+        self.parameters = list(policy.parameters()) if parameters is None else parameters
+        self.optimizer = torch.optim.Adam(self.parameters, lr=optim.lr)
         decay = optim.lr_decay
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, lambda epoch: decay**epoch
@@ -131,9 +135,7 @@ class ReinforceTrainer(Generic[BatchT]):
             loss = ((cost - bl).detach() * ll).mean()
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            norm = nn.utils.clip_grad_norm_(
-                self.policy.parameters(), self.optim_config.max_grad_norm
-            )
+            norm = nn.utils.clip_grad_norm_(self.parameters, self.optim_config.max_grad_norm)
             self.optimizer.step()
             c = float(cost.mean())
             sum_cost += c * len(idx)

@@ -12,6 +12,7 @@ import torch
 from models.problem.instance import InputError, Instance, Solution
 from models.problem.io import load_instances, save_solutions
 from pipeline.commands.argtypes import int_at_least
+from pipeline.config import require_device
 
 log = logging.getLogger(__name__)
 
@@ -32,8 +33,29 @@ def _solve_am(instances: list[Instance], args: argparse.Namespace) -> list[Solut
     )
 
 
+def _solve_dldrl(instances: list[Instance], args: argparse.Namespace) -> list[Solution]:
+    from models.dldrl import solve_dldrl
+    from pipeline.local_its import load_dldrl_models
+
+    if args.model is None:
+        raise InputError("--method dl-drl needs --model CHECKPOINT")
+    upper, lower, layout = load_dldrl_models(args.model, args.device)
+    gen = torch.Generator(device=args.device)
+    gen.manual_seed(args.seed)
+    return solve_dldrl(
+        upper,
+        lower,
+        instances,
+        args.decode,
+        args.samples,
+        max(1, args.batch_size // 4),
+        gen,
+        layout,
+    )
+
+
 #: Method name -> solver. Later layers and baselines register here.
-METHODS: dict[str, Solver] = {"am": _solve_am}
+METHODS: dict[str, Solver] = {"am": _solve_am, "dl-drl": _solve_dldrl}
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -51,7 +73,8 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         type=int_at_least(1),
         default=1280,
         metavar="K",
-        help="samples per instance with --decode sampling (default 1280)",
+        help="samples per instance with --decode sampling (default 1280; the paper uses "
+        "1280 for the AM and 128 for DL-DRL)",
     )
     p.add_argument(
         "--batch-size",
@@ -65,8 +88,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.device != "cpu" and not torch.cuda.is_available():
-        raise InputError(f"--device {args.device}: CUDA is not available on this machine")
+    require_device(args.device, "--device")
     instances = load_instances(args.instances)
     solutions = METHODS[args.method](instances, args)
     save_solutions(args.out, solutions)

@@ -1,0 +1,127 @@
+"""The adapter between the layers: allocations -> per-UAV subproblems -> rewards.
+
+Given B instances and an allocation of every task to one of V UAVs, build the B*V
+single-UAV subproblems (depot plus the UAV's tasks, in task-index order) as one
+padded :class:`~models.lower.subproblems.SubproblemBatch`, route all of them with the
+lower model in one batched call, and sum the collected prizes per instance. No
+Python loop runs over instances or UAVs.
+
+Gradients: the lower model runs under ``torch.no_grad()`` here, so the upper loss
+never reaches its weights; the upper layer's gradient comes only through the
+log-likelihood of the allocation (REINFORCE treats the reward as a constant).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from models.lower.attention_model import AttentionModel
+from models.lower.subproblems import Layout, SubproblemBatch
+
+
+def subproblems_from_allocation(
+    coords: Tensor,
+    prizes: Tensor,
+    max_length: Tensor,
+    uav: Tensor,
+    n_uavs: int,
+    layout: Layout = "compact",
+) -> SubproblemBatch:
+    """The B*V subproblems of an allocation; row ``b*V + v`` is UAV v of instance b.
+
+    Args:
+        coords: [B, N+1, 2] float64, depot at node 0.
+        prizes: [B, N] task prizes (as the lower model should see them).
+        max_length: [B] float64, D of each instance.
+        uav: [B, N] int64, the UAV of each task.
+        layout: ``compact`` pads to the largest subset; ``nslot`` uses N slots and
+            repeats the last allocated node (depot if none) in the spare slots.
+    """
+    b, n1, _ = coords.shape
+    n, v = n1 - 1, n_uavs
+    dev = coords.device
+    # Order tasks by (instance, uav, index): a stable sort of the UAV labels.
+    order = torch.sort(uav, dim=1, stable=True).indices  # [B, N] task ids
+    sorted_uav = uav.gather(1, order)
+    counts = torch.zeros(b, v, dtype=torch.long, device=dev).scatter_add_(
+        1, uav, torch.ones_like(uav)
+    )  # [B, V]
+    starts = torch.cumsum(counts, dim=1) - counts  # first sorted position of each UAV
+    rank = torch.arange(n, device=dev)[None, :] - starts.gather(1, sorted_uav)  # slot in subset
+    width = n if layout == "nslot" else max(int(counts.max()) if n else 0, 0)
+    rows = (torch.arange(b, device=dev)[:, None] * v + sorted_uav).reshape(-1)
+    slots = rank.reshape(-1)
+    task_ids = torch.full((b * v, width), -1, dtype=torch.long, device=dev)
+    task_ids[rows, slots] = order.reshape(-1)
+    real = task_ids >= 0  # [BV, W]
+    inst = torch.arange(b, device=dev).repeat_interleave(v)  # instance of each row
+    safe = task_ids.clamp(min=0)
+    task_xy = coords[inst[:, None], safe + 1]  # [BV, W, 2]
+    depot = coords[inst, 0]  # [BV, 2]
+    node_valid = torch.cat([torch.ones(b * v, 1, dtype=torch.bool, device=dev), real], dim=1)
+    if layout == "nslot":
+        # Repeat the last allocated node (the depot when the UAV has none), eq. (9).
+        cnt = counts.reshape(-1)
+        last = torch.where(
+            cnt[:, None, None] > 0,
+            task_xy.gather(1, (cnt - 1).clamp(min=0)[:, None, None].expand(-1, 1, 2)),
+            depot[:, None, :],
+        )
+        task_xy = torch.where(real[..., None], task_xy, last)
+        node_valid = torch.ones_like(node_valid)
+    else:
+        task_xy = torch.where(real[..., None], task_xy, torch.zeros_like(task_xy))
+    task_prize = torch.where(
+        real, prizes[inst[:, None], safe], torch.zeros_like(safe, dtype=prizes.dtype)
+    )
+    return SubproblemBatch(
+        coords=torch.cat([depot[:, None, :], task_xy], dim=1),
+        prizes=torch.cat([torch.zeros(b * v, 1, dtype=prizes.dtype, device=dev), task_prize], 1),
+        node_valid=node_valid,
+        choosable=torch.cat([torch.zeros(b * v, 1, dtype=torch.bool, device=dev), real], dim=1),
+        max_length=max_length.repeat_interleave(v),
+        task_ids=task_ids,
+    )
+
+
+@dataclass(frozen=True)
+class Routing:
+    """Lower-layer routes of B*V subproblems.
+
+    prize: [B, V] collected per UAV; actions: [B*V, T] node indices;
+    subproblems: the batch they were decoded on (for mapping back to task ids).
+    """
+
+    prize: Tensor
+    actions: Tensor
+    subproblems: SubproblemBatch
+
+    @property
+    def reward(self) -> Tensor:
+        """[B] total prize collected per instance: the upper layer's reward."""
+        return self.prize.sum(dim=1)
+
+
+def route_allocation(
+    lower: AttentionModel,
+    coords: Tensor,
+    prizes: Tensor,
+    max_length: Tensor,
+    uav: Tensor,
+    n_uavs: int,
+    layout: Layout = "compact",
+) -> Routing:
+    """Route every UAV of every instance greedily with ``lower``, in one batch."""
+    subs = subproblems_from_allocation(coords, prizes, max_length, uav, n_uavs, layout)
+    was_training = lower.training
+    lower.eval()
+    with torch.no_grad():
+        roll = lower(subs, "greedy")
+    lower.train(was_training)
+    b = coords.shape[0]
+    return Routing(
+        prize=(-roll.cost[:, 0]).view(b, n_uavs), actions=roll.actions[:, 0], subproblems=subs
+    )

@@ -1,0 +1,176 @@
+"""Upper layer: the transformer task-allocation policy (paper Sec. IV-A, IV-B).
+
+MDP. Tasks are allocated one per step in their index order (the authors' code);
+at step t the state is every UAV's set of tasks allocated so far plus task t, the
+action is the UAV that receives task t, and no UAV is ever masked. The episode ends
+after N steps. Its reward, the number of tasks the lower layer then executes, is
+computed outside this module (:mod:`models.adapter`).
+
+Network. Encoder: separate linear embeddings for the depot and the tasks, then 3
+attention layers (d=128, 8 heads, FF 512, batch norm), eqs. 10-14. Decoder: each
+UAV's context is the element-wise max over the embeddings of its allocated tasks,
+all zeros before its first task (eq. 15; our choice, see docs/paper-mapping.md);
+the V contexts are concatenated (eq. 16), projected by Linear(V*d -> d) and an FF
+d -> 512 -> d with ReLU (eq. 17); that is concatenated with the current task's
+embedding and Linear(2d -> V) + softmax gives the allocation probabilities (eq. 18).
+V is fixed at construction; N is free, so a model trained at N=80 solves N=1000.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import Tensor, nn
+
+from models.encoder import Encoder
+
+Decode = Literal["greedy", "sample"]
+
+
+@dataclass(frozen=True)
+class UpperModelConfig:
+    n_uavs: int = 4
+    embed_dim: int = 128
+    n_heads: int = 8
+    n_layers: int = 3
+    ff_hidden: int = 512
+
+    def __post_init__(self) -> None:
+        for name in ("n_uavs", "embed_dim", "n_heads", "n_layers", "ff_hidden"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"upper model: {name} must be >= 1")
+        if self.embed_dim % self.n_heads:
+            raise ValueError("upper model: embed_dim must be divisible by n_heads")
+
+
+@dataclass(frozen=True)
+class Allocation:
+    """S allocations for each of B instances.
+
+    uav: [B, S, N] int64, the UAV (0..V-1) of every task.
+    log_likelihood: [B, S], sum over the N steps of log p(action).
+    """
+
+    uav: Tensor
+    log_likelihood: Tensor
+
+
+class AllocationPolicy(nn.Module):
+    def __init__(self, config: UpperModelConfig | None = None) -> None:
+        super().__init__()
+        cfg = config or UpperModelConfig()
+        self.config = cfg
+        d = cfg.embed_dim
+        self.embed_depot = nn.Linear(2, d)
+        self.embed_task = nn.Linear(2, d)
+        self.encoder = Encoder(d, cfg.n_heads, cfg.n_layers, cfg.ff_hidden)
+        self.project_subsets = nn.Linear(cfg.n_uavs * d, d)  # W1, b1 of eq. 17
+        self.subset_ff = nn.Sequential(
+            nn.Linear(d, cfg.ff_hidden), nn.ReLU(), nn.Linear(cfg.ff_hidden, d)
+        )
+        self.head = nn.Linear(2 * d, cfg.n_uavs)  # W2, b2 of eq. 18
+
+    @property
+    def n_uavs(self) -> int:
+        return self.config.n_uavs
+
+    def encode(self, coords: Tensor) -> Tensor:
+        """coords: [B, N+1, 2] with the depot at 0. Returns [B, N+1, d]."""
+        c = coords.to(torch.float32)
+        h = torch.cat([self.embed_depot(c[:, :1]), self.embed_task(c[:, 1:])], dim=1)
+        out: Tensor = self.encoder(h)
+        return out
+
+    def _contexts_to_logp(self, context: Tensor, task_term: Tensor) -> Tensor:
+        """context: [..., V*d] pooled subsets; task_term: [..., V]. Returns log p [..., V]."""
+        d = self.config.embed_dim
+        subsets = self.subset_ff(self.project_subsets(context))  # H_t^TS, eq. 17
+        # eq. 18 with W2 split into its subset half (the task half is in task_term).
+        logits = nn.functional.linear(subsets, self.head.weight[:, :d]) + task_term
+        return torch.log_softmax(logits, dim=-1)
+
+    def _task_term(self, tasks: Tensor) -> Tensor:
+        """[..., N, V]: the current-task half of eq. 18, for every task at once."""
+        d = self.config.embed_dim
+        return nn.functional.linear(tasks, self.head.weight[:, d:], self.head.bias)
+
+    def decode_sequential(
+        self, tasks: Tensor, decode: Decode, generator: torch.Generator | None
+    ) -> tuple[Tensor, Tensor]:
+        """Step-by-step decoding (the reference). tasks: [BS, N, d].
+
+        Returns (uav [BS, N], log p of each chosen action [BS, N]).
+        """
+        bs, n, d = tasks.shape
+        v = self.n_uavs
+        task_term = self._task_term(tasks)
+        # Running max per UAV; -inf until the UAV receives a task, read as zeros.
+        pooled = tasks.new_full((bs, v, d), float("-inf"))
+        has_task = torch.zeros(bs, v, 1, dtype=torch.bool, device=tasks.device)
+        rows = torch.arange(bs, device=tasks.device)
+        uav = torch.zeros(bs, n, dtype=torch.long, device=tasks.device)
+        logp_chosen = tasks.new_zeros(bs, n)
+        for t in range(n):
+            context = torch.where(has_task, pooled, torch.zeros_like(pooled)).reshape(bs, v * d)
+            logp = self._contexts_to_logp(context, task_term[:, t])
+            if decode == "greedy":
+                a = logp.argmax(dim=-1)
+            else:
+                a = torch.multinomial(logp.exp(), 1, generator=generator).squeeze(1)
+            uav[:, t] = a
+            logp_chosen[:, t] = logp[rows, a]
+            onehot = nn.functional.one_hot(a, v).bool()[..., None]  # [BS, V, 1]
+            pooled = torch.where(onehot, torch.maximum(pooled, tasks[:, t, None, :]), pooled)
+            has_task = has_task | onehot
+        return uav, logp_chosen
+
+    def score(self, tasks: Tensor, uav: Tensor) -> Tensor:
+        """Log p of every step of a given allocation, all steps at once.
+
+        tasks: [BS, N, d]; uav: [BS, N]. Returns [BS, N]. The context of step t is the
+        max over tasks j < t of each UAV, a shifted cumulative max along the task
+        axis; this is what makes training cost one batched pass instead of N
+        sequential ones with a long autograd chain.
+        """
+        bs, n, d = tasks.shape
+        v = self.n_uavs
+        mine = nn.functional.one_hot(uav, v).bool().transpose(1, 2)[..., None]  # [BS,V,N,1]
+        seq = torch.where(mine, tasks[:, None], torch.full_like(tasks[:, None], float("-inf")))
+        running = seq.cummax(dim=2).values  # max over j <= t
+        before = torch.cat(
+            [torch.full_like(running[:, :, :1], float("-inf")), running[:, :, :-1]], dim=2
+        )  # max over j < t
+        context = torch.where(torch.isinf(before), torch.zeros_like(before), before)
+        context = context.transpose(1, 2).reshape(bs, n, v * d)
+        logp = self._contexts_to_logp(context, self._task_term(tasks))  # [BS, N, V]
+        return logp.gather(2, uav[..., None]).squeeze(2)
+
+    def forward(
+        self,
+        coords: Tensor,
+        decode: Decode = "greedy",
+        samples: int = 1,
+        generator: torch.Generator | None = None,
+    ) -> Allocation:
+        """Allocate every task of every instance to a UAV, S times per instance.
+
+        coords: [B, N+1, 2] with the depot at 0. Under autograd the actions are
+        chosen without gradients and then re-scored in one pass (:meth:`score`),
+        which gives the same log-likelihood as the sequential pass.
+        """
+        if decode not in ("greedy", "sample"):
+            raise ValueError(f"decode must be 'greedy' or 'sample', got {decode!r}")
+        if samples < 1:
+            raise ValueError("samples must be >= 1")
+        b, n1, _ = coords.shape
+        n = n1 - 1
+        tasks = self.encode(coords)[:, 1:]  # [B, N, d]
+        if samples > 1:
+            tasks = tasks.repeat_interleave(samples, dim=0)
+        with torch.no_grad():
+            uav, logp = self.decode_sequential(tasks.detach(), decode, generator)
+        if torch.is_grad_enabled() and n > 0:
+            logp = self.score(tasks, uav)
+        return Allocation(uav=uav.view(b, samples, n), log_likelihood=logp.sum(1).view(b, samples))
