@@ -74,7 +74,8 @@ def test_tiny_u4_run_beats_random_allocation():
         assert all(r.feasible for r in check_all(test, sols))
     t = np.mean([s.objective for s in trained])
     r = np.mean([s.objective for s in rand])
-    # Measured (2 CPU threads): see docs/BENCHMARKS.md; the margin asserted is 1.5 tasks.
+    print(f"tiny U4-N20 ITS: trained greedy {t:.2f}, random allocation {r:.2f}")
+    # Measured figures are in docs/BENCHMARKS.md; the margin asserted is 1.5 tasks.
     assert t >= r + 1.5, (t, r)
 
 
