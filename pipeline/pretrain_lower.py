@@ -8,6 +8,7 @@ from its last checkpoint and continues exactly as if it had never stopped.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -33,8 +34,10 @@ from models.training.baselines import (
 from models.training.reinforce import EpochStats, ReinforceTrainer
 from pipeline.config import (
     BaselineConfig,
+    ConfigError,
     PretrainConfig,
     ProblemConfig,
+    flatten,
     from_dict,
     require_device,
     to_dict,
@@ -178,18 +181,36 @@ def run_pretraining(
 ) -> LowerPretrainer:
     """Train until ``train.epochs`` or ``max_minutes``; checkpoint after each epoch.
 
-    With ``resume`` and an existing ``out``, training continues from it (the config
-    stored in the checkpoint wins); a JSON Lines learning curve is kept beside it.
+    With ``resume`` and an existing ``out``, training continues from it. A config
+    given on resume must equal the stored one except for ``train.epochs``, which may
+    be raised to train further; any other difference is an error, since it would
+    silently change the run. A JSON Lines learning curve is kept beside ``out`` and
+    rewritten from the checkpoint's history on resume (the checkpoint is written
+    first, so a crash between the two cannot lose a line for good).
     """
     out = Path(out)
+    curve = out.with_suffix(".curve.jsonl")
     if resume and out.exists():
         run = LowerPretrainer.resume(out)
+        if config is not None and config != run.config:
+            stored = dataclasses.replace(
+                run.config, train=dataclasses.replace(run.config.train, epochs=config.train.epochs)
+            )
+            if stored != config:
+                given, kept = flatten(config), flatten(run.config)
+                diff = sorted(k for k in given if given[k] != kept.get(k) and k != "train.epochs")
+                raise ConfigError(
+                    f"{out}: the config differs from the checkpoint's in {diff}; only "
+                    "train.epochs may change on resume"
+                )
+            run.config = config
+        with curve.open("w", encoding="utf-8") as f:
+            f.writelines(json.dumps(row) + "\n" for row in run.history)
         log.info("resumed %s at epoch %d", out, run.trainer.epoch)
     else:
         if config is None:
             raise ValueError("a config is needed to start a new pretraining run")
         run = LowerPretrainer.create(config)
-    curve = out.with_suffix(".curve.jsonl")
     start = time.perf_counter()
     while run.trainer.epoch < run.config.train.epochs:
         row = run.train_epoch(progress)

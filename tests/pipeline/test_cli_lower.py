@@ -146,23 +146,48 @@ def copy_run(trained: Trained, dest: Path) -> Path:
     return ckpt
 
 
-def test_resume_of_a_finished_run_keeps_the_stored_config(
+def test_resume_with_more_epochs_extends_the_run(
     trained: Trained, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """The checkpoint's config wins: --config with more epochs does not extend the run."""
+    """On resume, --config may raise train.epochs (and nothing else)."""
     ckpt = copy_run(trained, tmp_path)
-    before = ckpt.read_bytes(), ckpt.with_suffix(".curve.jsonl").read_bytes()
+    out = run_ok(["pretrain", "--out", str(ckpt), "--resume", "--no-progress"], capsys)
+    assert out.strip() == f"checkpoint {ckpt}: epoch 2, 256 instances"  # finished: no-op
     longer = tmp_path / "longer.toml"
     longer.write_text(TINY.replace("epochs = 2", "epochs = 4"), encoding="utf-8")
     out = run_ok(
         ["pretrain", "--config", str(longer), "--out", str(ckpt), "--resume", "--no-progress"],
         capsys,
     )
-    assert out.strip() == f"checkpoint {ckpt}: epoch 2, 256 instances"
-    assert (ckpt.read_bytes(), ckpt.with_suffix(".curve.jsonl").read_bytes()) == before
-    # and without --config the same
-    out = run_ok(["pretrain", "--out", str(ckpt), "--resume", "--no-progress"], capsys)
-    assert "epoch 2, 256 instances" in out
+    assert out.strip().endswith(f"checkpoint {ckpt}: epoch 4, 512 instances")
+    curve = ckpt.with_suffix(".curve.jsonl").read_text().splitlines()
+    assert [json.loads(x)["epoch"] for x in curve] == [0, 1, 2, 3]
+    # The extended run equals a run that was asked for 4 epochs from the start.
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    run_ok(
+        ["pretrain", "--config", str(longer), "--out", str(fresh / "f.pt"), "--no-progress"], capsys
+    )
+    a, b = load_checkpoint(ckpt), load_checkpoint(fresh / "f.pt")
+    assert [[r[k] for k in METRICS] for r in a["history"]] == [
+        [r[k] for k in METRICS] for r in b["history"]
+    ]
+
+
+def test_resume_with_a_changed_config_is_refused(
+    trained: Trained, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    ckpt = copy_run(trained, tmp_path)
+    before = ckpt.read_bytes()
+    other = tmp_path / "other.toml"
+    other.write_text(TINY.replace("lr = 1e-3", "lr = 2e-3"), encoding="utf-8")
+    assert_input_error(
+        ["pretrain", "--config", str(other), "--out", str(ckpt), "--resume", "--no-progress"],
+        capsys,
+        "optim.lr",
+        "train.epochs",
+    )
+    assert ckpt.read_bytes() == before
 
 
 def test_a_run_stopped_by_max_minutes_resumes_exactly(
