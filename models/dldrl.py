@@ -44,6 +44,11 @@ class InstanceBatch:
     def size(self) -> int:
         return int(self.coords.shape[0])
 
+    def to(self, device: torch.device | str) -> InstanceBatch:
+        return InstanceBatch(
+            self.coords.to(device), self.prizes.to(device), self.max_length.to(device)
+        )
+
     def repeat(self, samples: int) -> InstanceBatch:
         return InstanceBatch(
             self.coords.repeat_interleave(samples, 0),
@@ -167,6 +172,7 @@ def solve_dldrl(
     per_batch = max(1, batch_size // k) if k > 1 else batch_size
     upper.eval()
     lower.eval()
+    device = next(upper.parameters()).device
     groups: dict[int, list[int]] = defaultdict(list)
     for i, inst in enumerate(instances):
         groups[inst.n_tasks].append(i)
@@ -176,7 +182,7 @@ def solve_dldrl(
         for start in range(0, len(idx), per_batch):
             chunk = idx[start : start + per_batch]
             t0 = time.perf_counter()
-            batch = _normalised_batch([instances[i] for i in chunk])
+            batch = _normalised_batch([instances[i] for i in chunk]).to(device)
             b, n = batch.size, batch.coords.shape[1] - 1
             with torch.no_grad():
                 alloc = upper(batch.coords, "sample" if k > 1 else "greedy", k, generator)
@@ -190,9 +196,10 @@ def solve_dldrl(
                     v,
                     layout,
                 )
-            best = routing.reward.view(b, k).argmax(dim=1)  # [B]
+            best = routing.reward.view(b, k).argmax(dim=1).cpu()  # [B]
             rows = (torch.arange(b) * k + best)[:, None] * v + torch.arange(v)[None, :]
             rows = rows.reshape(-1)
+            rows = rows.to(routing.actions.device)
             routes = routes_from_actions(routing.actions[rows], routing.subproblems.task_ids[rows])
             per_instance = (time.perf_counter() - t0) / len(chunk)
             for j, i in enumerate(chunk):

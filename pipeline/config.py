@@ -301,6 +301,9 @@ class ITSRunConfig:
     threads: int = 0
     layout: str = "compact"
     lower_data_decode: str = "sample"
+    #: Optional lower-layer checkpoint (from ``dldrl pretrain``) whose weights the
+    #: lower model starts from; set ``its.pretrain_epochs = 0`` to skip pretraining.
+    lower_init: str = ""
 
     def __post_init__(self) -> None:
         if self.upper_model.n_uavs != self.problem.n_uavs:

@@ -38,7 +38,7 @@ from models.training.protocols import Dataset
 from models.training.reinforce import EpochStats, ReinforceTrainer
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from models.upper.dataset import UniformInstanceDataset
-from pipeline.config import BaselineConfig, ITSRunConfig, from_dict, to_dict
+from pipeline.config import BaselineConfig, ITSRunConfig, from_dict, require_device, to_dict
 from pipeline.its_schedule import Step, its_schedule
 from storage.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 
@@ -86,7 +86,7 @@ class TensorDataset:
         return self.data.size
 
     def batch(self, idx: np.ndarray) -> SubproblemBatch:
-        return self.data.index(torch.from_numpy(idx))
+        return self.data.index(torch.from_numpy(idx).to(self.data.coords.device))
 
 
 def _baseline(
@@ -121,10 +121,21 @@ class ITSRun:
     def create(cls, config: ITSRunConfig) -> ITSRun:
         if config.threads:
             torch.set_num_threads(config.threads)
+        require_device(config.device, "device")
         torch.manual_seed(config.seed)
         dev = config.device
         upper = AllocationPolicy(config.upper_model).to(dev)
         lower = AttentionModel(config.lower_model).to(dev)
+        if config.lower_init:
+            from pipeline.pretrain_lower import load_lower_model
+
+            init = load_lower_model(config.lower_init, dev)
+            if init.config != config.lower_model:
+                raise CheckpointError(
+                    f"lower_init {config.lower_init}: its architecture {init.config} differs "
+                    f"from lower_model {config.lower_model}"
+                )
+            lower.load_state_dict(init.state_dict())
         policy = DLDRLPolicy(upper, lower, config.layout)  # type: ignore[arg-type]
         p = config.problem
         holder: list[ITSRun] = []  # the run, once built (the closures need it later)
@@ -135,6 +146,7 @@ class ITSRun:
                 config.upper.baseline.eval_size,
                 derive_seed(config.seed, UPPER_EVAL, k),
                 p.max_distance,
+                dev,
             )
 
         def lower_eval(k: int) -> Dataset[Any]:
@@ -146,6 +158,7 @@ class ITSRun:
                     config.lower.baseline.eval_size,
                     derive_seed(config.seed, LOWER_EVAL, k),
                     p.max_distance,
+                    dev,
                 )
             return TensorDataset(
                 holder[0].allocate_subsets(upper_eval(10_000 + k), config.lower.baseline.eval_size)
@@ -175,12 +188,17 @@ class ITSRun:
             self.config.upper.epoch_size,
             derive_seed(self.config.seed, UPPER, epoch),
             p.max_distance,
+            self.config.device,
         )
 
     def upper_validation(self) -> UniformInstanceDataset:
         p = self.config.problem
         return UniformInstanceDataset.generate(
-            p.n_tasks, self.config.upper.val_size, self.config.val_seed, p.max_distance
+            p.n_tasks,
+            self.config.upper.val_size,
+            self.config.val_seed,
+            p.max_distance,
+            self.config.device,
         )
 
     def allocate_subsets(
@@ -210,7 +228,7 @@ class ITSRun:
                 )  # type: ignore[arg-type]
         merged = _concat(parts, self.config.layout, self.config.problem.n_tasks)  # type: ignore[arg-type]
         if limit is not None and merged.size > limit:
-            merged = merged.index(torch.arange(limit))
+            merged = merged.index(torch.arange(limit, device=merged.coords.device))
         return merged
 
     # -- steps -----------------------------------------------------------------
@@ -224,6 +242,7 @@ class ITSRun:
                 cfg.lower.epoch_size,
                 derive_seed(cfg.seed, PRETRAIN, step.lower_epoch),
                 p.max_distance,
+                cfg.device,
             )
             metrics = self._lower_epoch(data)
         elif step.kind == "train_upper":
@@ -248,7 +267,9 @@ class ITSRun:
                     subsets.size
                 )
             )
-            self.lower_data = subsets.index(order)  # shuffled, as Algorithm 1 asks
+            self.lower_data = subsets.index(
+                order.to(subsets.coords.device)
+            )  # shuffled, as Algorithm 1 asks
             dt = time.perf_counter() - t0
             metrics = {
                 "rollout/subsets": float(subsets.size),
@@ -264,9 +285,14 @@ class ITSRun:
                     n * step.slice_index // step.n_slices,
                     n * (step.slice_index + 1) // step.n_slices,
                 )
-                part = self.lower_data.index(torch.arange(lo, hi))
+                part = self.lower_data.index(
+                    torch.arange(lo, hi, device=self.lower_data.coords.device)
+                )
             else:  # alternate: epoch_size subsets of the fresh dataset
-                part = self.lower_data.index(torch.arange(min(n, cfg.lower.epoch_size)))
+                keep = torch.arange(
+                    min(n, cfg.lower.epoch_size), device=self.lower_data.coords.device
+                )
+                part = self.lower_data.index(keep)
             metrics = self._lower_epoch(TensorDataset(part))
         elif step.kind == "refresh_baseline":
             bl = self.upper_trainer.baseline
@@ -321,7 +347,9 @@ class ITSRun:
             raise CheckpointError(f"{path}: not a DL-DRL training checkpoint")
         run = cls.create(from_dict(ITSRunConfig, ckpt["run_config"], "checkpoint.run_config"))
         run.lower_data = (
-            None if ckpt["lower_data"] is None else SubproblemBatch(**ckpt["lower_data"])
+            None
+            if ckpt["lower_data"] is None
+            else SubproblemBatch(**ckpt["lower_data"]).to(run.config.device)
         )
         run.history = list(ckpt["history"])
         run.upper_trainer.load_state_dict(ckpt["upper_trainer"])
