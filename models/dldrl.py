@@ -10,7 +10,6 @@ one greedy), routes all B*K*V subsets at once and keeps the best per instance.
 from __future__ import annotations
 
 import time
-from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -22,6 +21,7 @@ from torch import Tensor, nn
 from models.adapter import route_allocation
 from models.lower.attention_model import AttentionModel, routes_from_actions
 from models.lower.subproblems import Layout
+from models.problem.batching import decode_plan, same_size_chunks
 from models.problem.checker import evaluate_routes
 from models.problem.instance import InputError, Instance, Solution
 from models.problem.normalise import normalise
@@ -166,53 +166,45 @@ def solve_dldrl(
                 f"instance {inst.name!r}: n_uavs is {inst.n_uavs} but the model allocates to "
                 f"{v} UAVs; use a model trained for V={inst.n_uavs}"
             )
-    if decode not in ("greedy", "sampling"):
-        raise ValueError(f"decode must be 'greedy' or 'sampling', got {decode!r}")
-    k = samples if decode == "sampling" else 1
-    per_batch = max(1, batch_size // k) if k > 1 else batch_size
+    k, per_batch = decode_plan(decode, samples, batch_size)
     upper.eval()
     lower.eval()
     device = next(upper.parameters()).device
-    groups: dict[int, list[int]] = defaultdict(list)
-    for i, inst in enumerate(instances):
-        groups[inst.n_tasks].append(i)
     out: list[Solution | None] = [None] * len(instances)
     name = method if k == 1 else f"{method}-sampling{k}"
-    for idx in groups.values():
-        for start in range(0, len(idx), per_batch):
-            chunk = idx[start : start + per_batch]
-            t0 = time.perf_counter()
-            batch = _normalised_batch([instances[i] for i in chunk]).to(device)
-            b, n = batch.size, batch.coords.shape[1] - 1
-            with torch.no_grad():
-                alloc = upper(batch.coords, "sample" if k > 1 else "greedy", k, generator)
-                rep = batch.repeat(k) if k > 1 else batch
-                routing = route_allocation(
-                    lower,
-                    rep.coords,
-                    rep.prizes,
-                    rep.max_length,
-                    alloc.uav.view(b * k, n),
-                    v,
-                    layout,
-                )
-            best = routing.reward.view(b, k).argmax(dim=1).cpu()  # [B]
-            rows = (torch.arange(b) * k + best)[:, None] * v + torch.arange(v)[None, :]
-            rows = rows.reshape(-1)
-            rows = rows.to(routing.actions.device)
-            routes = routes_from_actions(routing.actions[rows], routing.subproblems.task_ids[rows])
-            per_instance = (time.perf_counter() - t0) / len(chunk)
-            for j, i in enumerate(chunk):
-                inst_routes = routes[j * v : (j + 1) * v]
-                objective, lengths = evaluate_routes(instances[i], inst_routes)
-                out[i] = Solution(
-                    instances[i].name,
-                    name,
-                    tuple(tuple(r) for r in inst_routes),
-                    objective,
-                    lengths,
-                    per_instance,
-                )
+    for chunk in same_size_chunks(instances, per_batch):
+        t0 = time.perf_counter()
+        batch = _normalised_batch([instances[i] for i in chunk]).to(device)
+        b, n = batch.size, batch.coords.shape[1] - 1
+        with torch.no_grad():
+            alloc = upper(batch.coords, "sample" if k > 1 else "greedy", k, generator)
+            rep = batch.repeat(k) if k > 1 else batch
+            routing = route_allocation(
+                lower,
+                rep.coords,
+                rep.prizes,
+                rep.max_length,
+                alloc.uav.view(b * k, n),
+                v,
+                layout,
+            )
+        best = routing.reward.view(b, k).argmax(dim=1).cpu()  # [B]
+        rows = (torch.arange(b) * k + best)[:, None] * v + torch.arange(v)[None, :]
+        rows = rows.reshape(-1)
+        rows = rows.to(routing.actions.device)
+        routes = routes_from_actions(routing.actions[rows], routing.subproblems.task_ids[rows])
+        per_instance = (time.perf_counter() - t0) / len(chunk)
+        for j, i in enumerate(chunk):
+            inst_routes = routes[j * v : (j + 1) * v]
+            objective, lengths = evaluate_routes(instances[i], inst_routes)
+            out[i] = Solution(
+                instances[i].name,
+                name,
+                tuple(tuple(r) for r in inst_routes),
+                objective,
+                lengths,
+                per_instance,
+            )
     return [s for s in out if s is not None]
 
 

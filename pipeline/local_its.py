@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -27,10 +26,7 @@ from models.lower.dataset import UniformOPDataset
 from models.lower.subproblems import Layout, SubproblemBatch
 from models.seeding import derive_seed
 from models.training.baselines import (
-    Baseline,
-    ExponentialBaseline,
     RolloutBaseline,
-    SharedSampleBaseline,
     WarmupBaseline,
     greedy_costs,
 )
@@ -38,7 +34,8 @@ from models.training.protocols import Dataset
 from models.training.reinforce import EpochStats, ReinforceTrainer
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from models.upper.dataset import UniformInstanceDataset
-from pipeline.config import BaselineConfig, ITSRunConfig, from_dict, require_device, to_dict
+from pipeline.baseline_factory import build_baseline
+from pipeline.config import ITSRunConfig, from_dict, require_device, to_dict
 from pipeline.its_schedule import Step, its_schedule
 from storage.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 
@@ -87,18 +84,6 @@ class TensorDataset:
 
     def batch(self, idx: np.ndarray) -> SubproblemBatch:
         return self.data.index(torch.from_numpy(idx).to(self.data.coords.device))
-
-
-def _baseline(
-    cfg: BaselineConfig, policy: Any, eval_set: Callable[[int], Dataset[Any]], batch_size: int
-) -> Baseline[Any]:
-    if cfg.kind == "exponential":
-        return ExponentialBaseline(cfg.exp_beta)
-    if cfg.kind == "shared":
-        return SharedSampleBaseline(cfg.samples)
-    return WarmupBaseline(
-        RolloutBaseline(policy, eval_set, cfg.alpha, batch_size), cfg.warmup_epochs, cfg.exp_beta
-    )
 
 
 @dataclass
@@ -166,14 +151,14 @@ class ITSRun:
 
         upper_trainer: ReinforceTrainer[Any] = ReinforceTrainer(
             policy,
-            _baseline(config.upper.baseline, policy, upper_eval, 256),
+            build_baseline(config.upper.baseline, policy, upper_eval, 256),
             config.upper.optim,
             config.seed,
             parameters=policy.trainable_parameters(),
         )
         lower_trainer: ReinforceTrainer[Any] = ReinforceTrainer(
             lower,
-            _baseline(config.lower.baseline, lower, lower_eval, 1024),
+            build_baseline(config.lower.baseline, lower, lower_eval, 1024),
             config.lower.optim,
             config.seed + 1,
         )

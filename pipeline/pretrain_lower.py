@@ -25,13 +25,10 @@ from models.lower.dataset import UniformOPDataset
 from models.seeding import derive_seed
 from models.training.baselines import (
     Baseline,
-    ExponentialBaseline,
-    RolloutBaseline,
-    SharedSampleBaseline,
-    WarmupBaseline,
     greedy_costs,
 )
 from models.training.reinforce import EpochStats, ReinforceTrainer
+from pipeline.baseline_factory import build_baseline
 from pipeline.config import (
     BaselineConfig,
     ConfigError,
@@ -56,11 +53,6 @@ def make_baseline(
     seed: int,
     device: str = "cpu",
 ) -> Baseline[Any]:
-    if cfg.kind == "exponential":
-        return ExponentialBaseline(cfg.exp_beta)
-    if cfg.kind == "shared":
-        return SharedSampleBaseline(cfg.samples)
-
     def eval_set(k: int) -> UniformOPDataset:
         return UniformOPDataset.generate(
             problem.n_tasks,
@@ -70,9 +62,7 @@ def make_baseline(
             device,
         )
 
-    return WarmupBaseline(
-        RolloutBaseline(model, eval_set, cfg.alpha), cfg.warmup_epochs, cfg.exp_beta
-    )
+    return build_baseline(cfg, model, eval_set)
 
 
 @dataclass

@@ -10,7 +10,6 @@ shared equally by its instances.
 from __future__ import annotations
 
 import time
-from collections import defaultdict
 from collections.abc import Sequence
 
 import numpy as np
@@ -18,6 +17,7 @@ import torch
 
 from models.lower.attention_model import AttentionModel, routes_from_actions
 from models.lower.subproblems import Subproblem, pad_subproblems
+from models.problem.batching import decode_plan, same_size_chunks
 from models.problem.checker import evaluate_routes
 from models.problem.instance import InputError, Instance, Solution
 from models.problem.normalise import normalise
@@ -62,33 +62,25 @@ def solve_single_uav(
                 f"instance {inst.name!r}: method {method!r} routes one UAV, but n_uavs is "
                 f"{inst.n_uavs}; use --method dl-drl for several UAVs"
             )
-    if decode not in ("greedy", "sampling"):
-        raise ValueError(f"decode must be 'greedy' or 'sampling', got {decode!r}")
-    k = samples if decode == "sampling" else 1
-    per_batch = max(1, batch_size // k) if k > 1 else batch_size
-    groups: dict[int, list[int]] = defaultdict(list)
-    for i, inst in enumerate(instances):
-        groups[inst.n_tasks].append(i)
+    k, per_batch = decode_plan(decode, samples, batch_size)
     out: list[Solution | None] = [None] * len(instances)
     model.eval()
     device = next(model.parameters()).device
-    for idx in groups.values():
-        for start in range(0, len(idx), per_batch):
-            chunk = idx[start : start + per_batch]
-            t0 = time.perf_counter()
-            batch = pad_subproblems([to_subproblem(instances[i]) for i in chunk]).to(device)
-            with torch.no_grad():
-                roll = model(batch, "sample" if k > 1 else "greedy", k, generator).best()
-            routes = routes_from_actions(roll.actions[:, 0], batch.task_ids)
-            per_instance = (time.perf_counter() - t0) / len(chunk)
-            for i, route in zip(chunk, routes, strict=True):
-                objective, lengths = evaluate_routes(instances[i], [route])
-                out[i] = Solution(
-                    name=instances[i].name,
-                    method=method if k == 1 else f"{method}-sampling{k}",
-                    routes=(tuple(route),),
-                    objective=objective,
-                    route_lengths=lengths,
-                    time_s=per_instance,
-                )
+    for chunk in same_size_chunks(instances, per_batch):
+        t0 = time.perf_counter()
+        batch = pad_subproblems([to_subproblem(instances[i]) for i in chunk]).to(device)
+        with torch.no_grad():
+            roll = model(batch, "sample" if k > 1 else "greedy", k, generator).best()
+        routes = routes_from_actions(roll.actions[:, 0], batch.task_ids)
+        per_instance = (time.perf_counter() - t0) / len(chunk)
+        for i, route in zip(chunk, routes, strict=True):
+            objective, lengths = evaluate_routes(instances[i], [route])
+            out[i] = Solution(
+                name=instances[i].name,
+                method=method if k == 1 else f"{method}-sampling{k}",
+                routes=(tuple(route),),
+                objective=objective,
+                route_lengths=lengths,
+                time_s=per_instance,
+            )
     return [s for s in out if s is not None]

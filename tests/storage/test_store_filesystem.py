@@ -20,7 +20,9 @@ def test_local_path_and_file_uri_resolve_to_the_same_directory(
     rel = resolve_root("store")
     uri = resolve_root(f"file://{tmp_path}/store")
     plain = resolve_root(tmp_path / "store")
-    assert rel.is_local and uri.is_local and plain.is_local
+    assert rel.is_local
+    assert uri.is_local
+    assert plain.is_local
     assert rel.path == uri.path == plain.path == f"{tmp_path}/store"
     assert uri.uri == f"file://{tmp_path}/store"
     assert rel.join("a", "b.json") == f"{tmp_path}/store/a/b.json"
@@ -56,9 +58,14 @@ def test_failed_atomic_write_keeps_the_old_file(tmp_path: Path) -> None:
     r = resolve_root(tmp_path)
     target = r.join("f.bin")
     sfs.atomic_write_bytes(r.fs, target, b"old")
-    with pytest.raises(RuntimeError, match="boom"), sfs.atomic_output(r.fs, target) as out:
-        out.write(b"half of the new")
-        raise RuntimeError("boom")
+
+    def half_write() -> None:
+        with sfs.atomic_output(r.fs, target) as out:
+            out.write(b"half of the new")
+            raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        half_write()
     assert (tmp_path / "f.bin").read_bytes() == b"old"
     assert [p.name for p in tmp_path.iterdir()] == ["f.bin"]
 
@@ -67,7 +74,8 @@ def test_temp_names_are_hidden_unique_and_beside_the_target() -> None:
     a, b = sfs.temp_path("/d/shard-00001.parquet"), sfs.temp_path("/d/shard-00001.parquet")
     assert a != b
     for t in (a, b):
-        assert t.startswith("/d/.shard-00001.parquet.") and t.endswith(".tmp")
+        assert t.startswith("/d/.shard-00001.parquet.")
+        assert t.endswith(".tmp")
 
 
 def test_sha256_and_directory_digest(tmp_path: Path) -> None:

@@ -143,7 +143,9 @@ def test_property_round_trip_of_any_slice(sizes: list[int], seed: int, start: in
 
 
 def test_flipped_page_byte_fails_the_page_checksum(tmp_path: Path) -> None:
-    path = write_subsets(tmp_path, "a.parquet", subsets_to_table(make_subsets(2, [5, 7]), [0, 0], [0, 1]))
+    path = write_subsets(
+        tmp_path, "a.parquet", subsets_to_table(make_subsets(2, [5, 7]), [0, 0], [0, 1])
+    )
     col = pq.ParquetFile(path).metadata.row_group(0).column(3)  # tasks
     # The last byte of a column chunk is inside the data of its last page (the page
     # header, which the CRC does not cover, comes first).
@@ -163,7 +165,7 @@ def test_flipped_page_byte_fails_the_page_checksum(tmp_path: Path) -> None:
 def test_truncated_file_is_detected(tmp_path: Path) -> None:
     path = write_subsets(tmp_path, "a.parquet", subsets_to_table(make_subsets(3, [4]), [0], [0]))
     Path(path).write_bytes(Path(path).read_bytes()[:-20])
-    with pytest.raises(SubsetCorruptError, match="a.parquet"):
+    with pytest.raises(SubsetCorruptError, match=r"a\.parquet"):
         read_subsets(tmp_path, "a.parquet")
 
 
@@ -178,7 +180,9 @@ def test_bad_tables_are_refused() -> None:
     with pytest.raises(StorageError, match="'prizes' is missing"):
         table_to_subproblems(table.drop_columns(["prizes"]))
     short = table.set_column(
-        5, pa.field("prizes", pa.list_(pa.float32())), pa.array([[1.0, 1.0], [1.0]], pa.list_(pa.float32()))
+        5,
+        pa.field("prizes", pa.list_(pa.float32())),
+        pa.array([[1.0, 1.0], [1.0]], pa.list_(pa.float32())),
     )
     with pytest.raises(StorageError, match="row 1 has 3 tasks but 1 prizes"):
         table_to_subproblems(short)

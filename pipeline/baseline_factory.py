@@ -1,0 +1,34 @@
+"""Build the REINFORCE baseline a :class:`~pipeline.config.BaselineConfig` names."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from models.training.baselines import (
+    Baseline,
+    ExponentialBaseline,
+    RolloutBaseline,
+    SharedSampleBaseline,
+    WarmupBaseline,
+)
+from models.training.protocols import Dataset
+from pipeline.config import BaselineConfig
+
+
+def build_baseline(
+    cfg: BaselineConfig,
+    policy: Any,
+    make_eval_dataset: Callable[[int], Dataset[Any]],
+    batch_size: int = 1024,
+) -> Baseline[Any]:
+    """``rollout`` is wrapped in the exponential warm-up, as in Kool's code."""
+    if cfg.kind == "exponential":
+        return ExponentialBaseline(cfg.exp_beta)
+    if cfg.kind == "shared":
+        return SharedSampleBaseline(cfg.samples)
+    return WarmupBaseline(
+        RolloutBaseline(policy, make_eval_dataset, cfg.alpha, batch_size),
+        cfg.warmup_epochs,
+        cfg.exp_beta,
+    )
