@@ -136,7 +136,7 @@ class LowerPretrainer:
 
         stats: EpochStats = self.trainer.train_epoch(data, per_step, on_batch)
         bar.close()
-        greedy = -float(greedy_costs(self.model, self.validation_set(), 1024).mean())
+        greedy = 0.0 - float(greedy_costs(self.model, self.validation_set(), 1024).mean())
         self.wall_s += time.perf_counter() - t0
         row = {
             **stats.metrics("lower"),
