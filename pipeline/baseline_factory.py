@@ -21,6 +21,7 @@ def build_baseline(
     policy: Any,
     make_eval_dataset: Callable[[int], Dataset[Any]],
     batch_size: int = 1024,
+    restore_dataset: Callable[[dict[str, Any]], Dataset[Any]] | None = None,
 ) -> Baseline[Any]:
     """``rollout`` is wrapped in the exponential warm-up, as in Kool's code."""
     if cfg.kind == "exponential":
@@ -28,7 +29,7 @@ def build_baseline(
     if cfg.kind == "shared":
         return SharedSampleBaseline(cfg.samples)
     return WarmupBaseline(
-        RolloutBaseline(policy, make_eval_dataset, cfg.alpha, batch_size),
+        RolloutBaseline(policy, make_eval_dataset, cfg.alpha, batch_size, restore_dataset),
         cfg.warmup_epochs,
         cfg.exp_beta,
     )

@@ -85,6 +85,43 @@ class TensorDataset:
     def batch(self, idx: np.ndarray) -> SubproblemBatch:
         return self.data.index(torch.from_numpy(idx).to(self.data.coords.device))
 
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """The tensors; a baseline stores them because they cannot be redrawn."""
+        return _batch_tensors(self.data)
+
+    @classmethod
+    def from_state_dict(cls, state: dict[str, torch.Tensor]) -> TensorDataset:
+        return cls(SubproblemBatch(**state))
+
+
+class StoredUniformOP(UniformOPDataset):
+    """A uniform OP evaluation set that a baseline stores whole in its checkpoint.
+
+    The lower layer's evaluation set is uniform OP until the upper layer has
+    produced allocations, and allocation-based after; which one the k-th set is
+    depends on *when* it was drawn, so it cannot be redrawn from k on resume.
+    """
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"coords": torch.from_numpy(self.coords), "max_distance": self.max_distance}
+
+
+def restore_eval_set(state: dict[str, Any], device: str) -> Dataset[Any]:
+    if "max_distance" in state:
+        return StoredUniformOP(state["coords"].numpy(), float(state["max_distance"]), device)
+    return TensorDataset.from_state_dict({k: v.to(device) for k, v in state.items()})
+
+
+def _batch_tensors(b: SubproblemBatch) -> dict[str, torch.Tensor]:
+    return {
+        "coords": b.coords,
+        "prizes": b.prizes,
+        "node_valid": b.node_valid,
+        "choosable": b.choosable,
+        "max_length": b.max_length,
+        "task_ids": b.task_ids,
+    }
+
 
 @dataclass
 class ITSRun:
@@ -138,7 +175,7 @@ class ITSRun:
             # Before the first allocation-driven phase, and for DL-DRL-I, the lower
             # layer is evaluated on uniform OP; afterwards on the upper's allocations.
             if not holder or holder[0].lower_data is None:
-                return UniformOPDataset.generate(
+                return StoredUniformOP.generate(
                     p.lower_tasks,
                     config.lower.baseline.eval_size,
                     derive_seed(config.seed, LOWER_EVAL, k),
@@ -158,7 +195,13 @@ class ITSRun:
         )
         lower_trainer: ReinforceTrainer[Any] = ReinforceTrainer(
             lower,
-            build_baseline(config.lower.baseline, lower, lower_eval, 1024),
+            build_baseline(
+                config.lower.baseline,
+                lower,
+                lower_eval,
+                1024,
+                lambda state: restore_eval_set(state, dev),
+            ),
             config.lower.optim,
             config.seed + 1,
         )
@@ -311,16 +354,7 @@ class ITSRun:
             "upper_trainer": self.upper_trainer.state_dict(),
             "lower_trainer": self.lower_trainer.state_dict(),
             "cursor": self.cursor,
-            "lower_data": None
-            if ld is None
-            else {
-                "coords": ld.coords,
-                "prizes": ld.prizes,
-                "node_valid": ld.node_valid,
-                "choosable": ld.choosable,
-                "max_length": ld.max_length,
-                "task_ids": ld.task_ids,
-            },
+            "lower_data": None if ld is None else _batch_tensors(ld),
             "history": self.history,
             "wall_s": self.wall_s,
         }

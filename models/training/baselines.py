@@ -104,6 +104,8 @@ class RolloutBaseline(Baseline[BatchT]):
             keeps the sets reproducible across resumes; k grows on every replacement.
         alpha: significance level of the one-sided test.
         batch_size: batch size for the greedy rollouts.
+        restore_dataset: rebuilds an evaluation set from its ``state_dict()``; needed
+            when the sets cannot be redrawn from their index (they are then stored).
     """
 
     def __init__(
@@ -112,10 +114,12 @@ class RolloutBaseline(Baseline[BatchT]):
         make_eval_dataset: Callable[[int], Dataset[BatchT]],
         alpha: float = 0.05,
         batch_size: int = 1024,
+        restore_dataset: Callable[[dict[str, Any]], Dataset[BatchT]] | None = None,
     ) -> None:
         if not 0.0 < alpha < 1.0:
             raise ValueError(f"rollout baseline: alpha must be in (0, 1), got {alpha}")
         self.make_eval_dataset = make_eval_dataset
+        self.restore_dataset = restore_dataset
         self.alpha = alpha
         self.batch_size = batch_size
         self.eval_index = -1
@@ -172,17 +176,27 @@ class RolloutBaseline(Baseline[BatchT]):
         return report
 
     def state_dict(self) -> dict[str, Any]:
+        # An evaluation set that cannot be redrawn from its index alone (one built
+        # from another model's rollouts, say) is stored whole, for exact resumes.
+        stored = getattr(self.dataset, "state_dict", None)
         return {
             "policy": copy.deepcopy(self.policy.state_dict()),
             "eval_index": self.eval_index,
             "values": torch.from_numpy(self.values.copy()),
             "replaced_at_epoch": self.replaced_at_epoch,
+            "dataset": stored() if callable(stored) else None,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.policy.load_state_dict(state["policy"])
         self.eval_index = int(state["eval_index"])
-        self.dataset = self.make_eval_dataset(self.eval_index)
+        stored = state.get("dataset")
+        if stored is not None:
+            if self.restore_dataset is None:
+                raise ValueError("rollout baseline: a stored evaluation set needs restore_dataset")
+            self.dataset = self.restore_dataset(stored)
+        else:
+            self.dataset = self.make_eval_dataset(self.eval_index)
         self.values = torch.as_tensor(state["values"], dtype=torch.float64).numpy()
         self.replaced_at_epoch = int(state["replaced_at_epoch"])
 

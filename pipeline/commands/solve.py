@@ -11,7 +11,7 @@ import torch
 
 from models.problem.instance import InputError, Instance, Solution
 from models.problem.io import load_instances, save_solutions
-from pipeline.commands.argtypes import int_at_least
+from pipeline.commands.argtypes import int_at_least, positive_float
 from pipeline.config import require_device
 
 log = logging.getLogger(__name__)
@@ -54,8 +54,51 @@ def _solve_dldrl(instances: list[Instance], args: argparse.Namespace) -> list[So
     )
 
 
+def _solve_ortools(instances: list[Instance], args: argparse.Namespace) -> list[Solution]:
+    from baselines.ortools_solver import solve_ortools
+
+    limit = args.time_limit
+    if args.ortools_gls and limit is None:
+        limit = 1.0
+    return [solve_ortools(inst, gls=args.ortools_gls, time_limit=limit) for inst in instances]
+
+
+def _solve_pyvrp(instances: list[Instance], args: argparse.Namespace) -> list[Solution]:
+    from baselines.pyvrp_solver import DEFAULT_TIME_LIMIT, solve_pyvrp
+
+    limit = DEFAULT_TIME_LIMIT if args.time_limit is None else args.time_limit
+    return [solve_pyvrp(inst, time_limit=limit, seed=args.seed) for inst in instances]
+
+
+def _solve_kmeans_vnd(instances: list[Instance], args: argparse.Namespace) -> list[Solution]:
+    from baselines.vnd import solve_kmeans_vnd
+
+    return [solve_kmeans_vnd(inst, seed=args.seed) for inst in instances]
+
+
+def _solve_kmeans_am(instances: list[Instance], args: argparse.Namespace) -> list[Solution]:
+    from baselines.kmeans_am import solve_kmeans_am
+    from pipeline.pretrain_lower import load_lower_model
+
+    if args.model is None:
+        raise InputError("--method kmeans-am needs --model CHECKPOINT (a lower-layer checkpoint)")
+    model = load_lower_model(args.model, args.device)
+    gen = torch.Generator(device=args.device)
+    gen.manual_seed(args.seed)
+    return solve_kmeans_am(
+        model, instances, args.decode, args.samples, args.batch_size, gen, seed=args.seed
+    )
+
+
 #: Method name -> solver. Later layers and baselines register here.
-METHODS: dict[str, Solver] = {"am": _solve_am, "dl-drl": _solve_dldrl}
+METHODS: dict[str, Solver] = {
+    "am": _solve_am,
+    "dl-drl": _solve_dldrl,
+    "ortools": _solve_ortools,
+    "pyvrp": _solve_pyvrp,
+    "kmeans-vnd": _solve_kmeans_vnd,
+    "kmeans-am": _solve_kmeans_am,
+}
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -82,7 +125,25 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         default=256,
         help="instances per forward pass (divided by K when sampling)",
     )
-    p.add_argument("--seed", type=int_at_least(0), default=0, help="sampling seed")
+    p.add_argument(
+        "--seed",
+        type=int_at_least(0),
+        default=0,
+        help="seed of sampling, of K-means (kmeans-vnd, kmeans-am) and of PyVRP",
+    )
+    p.add_argument(
+        "--time-limit",
+        type=positive_float,
+        metavar="SECONDS",
+        help="search time per instance: pyvrp (default 1), ortools with --ortools-gls "
+        "(default 1); plain ortools descent has none unless given",
+    )
+    p.add_argument(
+        "--ortools-gls",
+        action="store_true",
+        help="ortools: guided local search until --time-limit instead of plain descent "
+        "(worse than descent at short limits)",
+    )
     p.add_argument("--device", default="cpu", help="cpu or cuda[:k]")
     p.add_argument("--out", type=Path, required=True, metavar="SOLUTIONS")
 

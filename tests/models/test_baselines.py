@@ -151,3 +151,33 @@ def test_baseline_state_round_trip():
     assert fresh.rollout.eval_index == bl.rollout.eval_index
     np.testing.assert_array_equal(fresh.rollout.values, bl.rollout.values)
     assert fresh.exponential.value == bl.exponential.value
+
+
+class StoredArrayDataset(ArrayDataset):
+    """An evaluation set that cannot be redrawn from its index, so it is stored."""
+
+    def state_dict(self):
+        return {"values": self.values.clone()}
+
+
+def test_rollout_baseline_stores_an_eval_set_that_cannot_be_redrawn():
+    drawn = []
+
+    def make(k):
+        drawn.append(k)
+        return StoredArrayDataset(np.random.default_rng(len(drawn) * 100 + k).normal(size=50))
+
+    policy = ConstantPolicy(0.0)
+    bl = RolloutBaseline(policy, make, restore_dataset=lambda st: StoredArrayDataset(st["values"]))
+    state = bl.state_dict()
+    assert state["dataset"] is not None
+    # A fresh baseline whose factory would now draw a *different* set for the same k.
+    fresh = RolloutBaseline(
+        ConstantPolicy(0.0), make, restore_dataset=lambda st: StoredArrayDataset(st["values"])
+    )
+    assert not torch.equal(fresh.dataset.values, bl.dataset.values)
+    fresh.load_state_dict(state)
+    assert torch.equal(fresh.dataset.values, bl.dataset.values)
+    no_restore = RolloutBaseline(ConstantPolicy(0.0), make)
+    with pytest.raises(ValueError, match="restore_dataset"):
+        no_restore.load_state_dict(state)

@@ -22,30 +22,62 @@ MICRO = {
     "problem": {"n_tasks": 8, "n_uavs": 2},
     "upper_model": {"n_uavs": 2, "embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
     "lower_model": {"embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
-    "upper": {"epoch_size": 64, "batch_size": 32, "val_size": 32, "baseline": {"eval_size": 32}},
-    "lower": {"epoch_size": 64, "batch_size": 32, "val_size": 32, "baseline": {"eval_size": 32}},
+    # lr 3e-3 makes the lower baseline get replaced at step 4 (L2.0), after which
+    # its evaluation set is built from the upper policy's allocations.
+    "upper": {
+        "epoch_size": 64,
+        "batch_size": 32,
+        "val_size": 32,
+        "optim": {"lr": 3e-3},
+        "baseline": {"eval_size": 32},
+    },
+    "lower": {
+        "epoch_size": 64,
+        "batch_size": 32,
+        "val_size": 32,
+        "optim": {"lr": 3e-3},
+        "baseline": {"eval_size": 32},
+    },
     "its": {"pretrain_epochs": 1, "epochs": 3, "intensive_epochs": 2, "continuous_epochs": 2},
 }
 
 
-def test_stopped_and_resumed_its_run_equals_uninterrupted(tmp_path):
+@pytest.fixture(scope="module")
+def full_micro_run(tmp_path_factory):
+    path = tmp_path_factory.mktemp("full") / "full.pt"
+    return run_its_local(from_dict(ITSRunConfig, MICRO), path, progress=False), path
+
+
+# Cut points: inside the intensive phase after generating data (4), between its
+# lower epochs (5), after the refresh (7), and inside the alternate phase (9), where
+# the lower baseline's evaluation set comes from the upper policy's allocations.
+@pytest.mark.parametrize("cut", [4, 5, 7, 9])
+def test_stopped_and_resumed_its_run_equals_uninterrupted(tmp_path, full_micro_run, cut):
     cfg = from_dict(ITSRunConfig, MICRO)
-    full = run_its_local(cfg, tmp_path / "full.pt", progress=False)
+    full, full_path = full_micro_run
     n_steps = len(list(its_schedule(cfg.its)))
     assert full.cursor == n_steps
     part = tmp_path / "part.pt"
-    first = run_its_local(cfg, part, max_steps=6, progress=False)
-    assert first.cursor == 6  # stopped inside the intensive phase (after generate)
+    first = run_its_local(cfg, part, max_steps=cut, progress=False)
+    assert first.cursor == cut
     resumed = run_its_local(None, part, resume=True, progress=False)
     assert resumed.cursor == n_steps
     assert [h["step"] for h in resumed.history] == list(range(n_steps))
     for key in ("upper", "lower"):
-        a, b = load_checkpoint(tmp_path / "full.pt")[key], load_checkpoint(part)[key]
+        a, b = load_checkpoint(full_path)[key], load_checkpoint(part)[key]
         for name in a:
             torch.testing.assert_close(a[name], b[name], rtol=0, atol=0, msg=f"{key}.{name}")
-    curve_full = [h.get("upper/cost") for h in full.history]
-    curve_resumed = [h.get("upper/cost") for h in resumed.history]
-    assert curve_full == curve_resumed
+    assert full.history[4]["lower/baseline_updated"] == 1.0
+    for metric in (
+        "upper/cost",
+        "lower/cost",
+        "upper/val_greedy_objective",
+        "lower/candidate_eval_cost",
+        "lower/baseline_p_value",
+        "upper/candidate_eval_cost",
+        "upper/baseline_p_value",
+    ):
+        assert [h.get(metric) for h in full.history] == [h.get(metric) for h in resumed.history]
 
 
 def test_refresh_step_gives_the_upper_baseline_the_new_lower_model(tmp_path):

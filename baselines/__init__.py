@@ -1,0 +1,16 @@
+"""Classical baselines for the multi-UAV task scheduling problem.
+
+Each method takes :class:`~models.problem.instance.Instance` objects in the user's
+units and returns :class:`~models.problem.instance.Solution` objects whose objective
+and route lengths come from the checker's ``evaluate_routes``:
+
+* :mod:`baselines.ortools_solver`: OR-Tools routing with optional tasks (``ortools``).
+* :mod:`baselines.pyvrp_solver`: PyVRP's prize-collecting VRP (``pyvrp``).
+* :mod:`baselines.kmeans`: seeded numpy K-means that splits tasks among the UAVs.
+* :mod:`baselines.vnd`: single-UAV orienteering by variable neighbourhood descent,
+  and K-means + VND (``kmeans-vnd``).
+* :mod:`baselines.kmeans_am`: K-means clusters routed by the lower attention model
+  (``kmeans-am``).
+
+The OR-Tools and PyVRP modules import their solver lazily, at the first solve.
+"""

@@ -1,0 +1,101 @@
+"""``ortools``: OR-Tools vehicle routing with optional tasks.
+
+Model: V vehicles start and end at the depot (node 0). Every task is optional
+through ``AddDisjunction`` with a penalty proportional to its prize and larger than
+any total length, so the solver maximises the collected prize first and the total
+length second. A ``distance`` dimension with capacity D (both scaled to integers,
+legs rounded *up*, see :mod:`baselines.common`) enforces the flight limit, so every
+integer-feasible route is feasible in floats.
+
+Default search: ``PATH_CHEAPEST_ARC`` for the first solution, then OR-Tools'
+default local-search operators in plain descent (``GREEDY_DESCENT``), no
+metaheuristic and no time limit. It stops at the first local optimum. This is the
+configuration that reproduces the paper's OR-Tools column.
+
+Guided local search (``gls=True``) needs a time limit and keeps searching until the
+limit. With a short limit it does *worse* than plain descent (63.1 at 1 s against
+65.4 at U4 N=80), because GLS spends its first second escaping local optima that
+descent simply stops at.
+
+In OR-Tools 9.15 the local-search operator switches are ``BOOL_TRUE`` /
+``BOOL_FALSE`` enums; setting one to ``1`` makes the solve return ``None``. This
+module leaves them at their defaults.
+"""
+
+from __future__ import annotations
+
+import time
+
+from baselines.common import (
+    DIST_SCALE,
+    candidate_tasks,
+    float_feasible,
+    integer_prizes,
+    make_solution,
+    scaled_distances,
+)
+from models.problem.instance import Instance, Solution
+
+METHOD = "ortools"
+
+
+def solve_ortools(
+    instance: Instance, gls: bool = False, time_limit: float | None = None
+) -> Solution:
+    """Solve one instance with OR-Tools routing.
+
+    Args:
+        gls: use guided local search instead of plain descent; needs ``time_limit``.
+        time_limit: wall-clock seconds for the search; ``None`` means none (plain
+            descent ends at its local optimum).
+
+    Raises:
+        ValueError: for ``gls`` without a time limit (it would never stop).
+        RuntimeError: if OR-Tools finds no solution (it always should: the
+            all-home solution is feasible).
+    """
+    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    if gls and time_limit is None:
+        raise ValueError("guided local search needs a time limit")
+    t0 = time.perf_counter()
+    method = f"{METHOD}-gls" if gls else METHOD
+    cand = candidate_tasks(instance)
+    if cand.size == 0:
+        return make_solution(instance, [], method, time.perf_counter() - t0)
+    dist = scaled_distances(instance, cand)  # [m + 1, m + 1]
+    penalties = integer_prizes(instance, cand)
+    manager = pywrapcp.RoutingIndexManager(int(dist.shape[0]), instance.n_uavs, 0)
+    routing = pywrapcp.RoutingModel(manager)
+    transit = routing.RegisterTransitMatrix(dist.tolist())
+    routing.SetArcCostEvaluatorOfAllVehicles(transit)
+    # slack 0, capacity D, every cumul starts at zero at the depot.
+    routing.AddDimension(transit, 0, DIST_SCALE, True, "distance")
+    for j, penalty in enumerate(penalties.tolist()):
+        routing.AddDisjunction([manager.NodeToIndex(j + 1)], int(penalty))
+
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    params.local_search_metaheuristic = (
+        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+        if gls
+        else routing_enums_pb2.LocalSearchMetaheuristic.GREEDY_DESCENT
+    )
+    if time_limit is not None:
+        params.time_limit.FromMilliseconds(max(1, round(time_limit * 1000)))
+    assignment = routing.SolveWithParameters(params)
+    if assignment is None:
+        raise RuntimeError(
+            f"{method}: instance {instance.name!r}: OR-Tools found no solution "
+            f"(status {routing.status()})"
+        )
+    routes: list[list[int]] = []
+    for v in range(instance.n_uavs):
+        route: list[int] = []
+        index = assignment.Value(routing.NextVar(routing.Start(v)))
+        while not routing.IsEnd(index):
+            route.append(int(cand[manager.IndexToNode(index) - 1]))
+            index = assignment.Value(routing.NextVar(index))
+        routes.append(route)
+    routes = float_feasible(instance, routes, method)
+    return make_solution(instance, routes, method, time.perf_counter() - t0)
