@@ -62,11 +62,11 @@ def candidate_tasks(instance: Instance) -> IntArray:
     """
     if instance.n_tasks == 0:
         return np.zeros(0, dtype=np.int64)
-    ids = np.arange(instance.n_tasks)
-    legs = np.hypot(*(instance.tasks - instance.depot).T)
+    offset = instance.tasks - instance.depot  # [n_tasks, 2]
+    legs = np.hypot(offset[:, 0], offset[:, 1])
     out_and_back = 2 * np.ceil(legs * (DIST_SCALE / instance.max_distance))
     keep = (instance.prizes > 0) & (out_and_back <= DIST_SCALE)
-    return ids[keep].astype(np.int64)
+    return np.flatnonzero(keep).astype(np.int64)
 
 
 def integer_prizes(instance: Instance, task_ids: npt.ArrayLike) -> IntArray:
@@ -96,14 +96,16 @@ def integer_prizes(instance: Instance, task_ids: npt.ArrayLike) -> IntArray:
     return scaled.astype(np.int64)
 
 
-def float_feasible(instance: Instance, routes: Sequence[Sequence[int]], method: str) -> list[list[int]]:
+def float_feasible(
+    instance: Instance, routes: Sequence[Sequence[int]], method: str
+) -> list[list[int]]:
     """``routes`` with any route longer than the checker accepts replaced by an empty one.
 
     Rounding up makes this impossible for integer-feasible routes; it guards against
     a solver returning an infeasible best solution, and says so in the log.
     """
     limit = length_limit(instance.max_distance)
-    out = []
+    out: list[list[int]] = []
     for v, route in enumerate(routes):
         length = route_length(instance.depot, instance.tasks, route)
         if length > limit:

@@ -25,7 +25,8 @@ FloatArray = npt.NDArray[np.float64]
 def _sq_dist(points: FloatArray, centres: FloatArray) -> FloatArray:
     """[n, k] squared Euclidean distances."""
     diff = points[:, None, :] - centres[None, :, :]
-    return np.einsum("nkd,nkd->nk", diff, diff)
+    out: FloatArray = np.einsum("nkd,nkd->nk", diff, diff)
+    return out
 
 
 def _kmeans_pp(points: FloatArray, k: int, rng: np.random.Generator) -> FloatArray:
@@ -60,7 +61,7 @@ def _lloyd(points: FloatArray, centres: FloatArray, max_iter: int) -> tuple[IntA
         if empty.size:
             # Re-seed each empty cluster at the point worst served by its centre.
             far = np.sum((points - centres[labels]) ** 2, axis=1)
-            for c in empty:
+            for c in empty.tolist():
                 worst = int(np.argmax(far))
                 if far[worst] <= 0:
                     break  # every point sits on its centre: nothing to split off

@@ -64,8 +64,9 @@ def solve_pyvrp(
         ],
         depots=[pyvrp.Depot(location=0)],
         vehicle_types=[pyvrp.VehicleType(num_available=instance.n_uavs, max_distance=DIST_SCALE)],
-        distance_matrices=[dist],
-        duration_matrices=[np.zeros_like(dist)],
+        # The stubs type the matrices as ``ndarray[int]``; an int64 2-D array is right.
+        distance_matrices=[dist],  # type: ignore[list-item]
+        duration_matrices=[np.zeros_like(dist)],  # type: ignore[list-item]
     )
     result = pyvrp.solve(
         data, MaxRuntime(time_limit), seed=seed, collect_stats=False, display=False

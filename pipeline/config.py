@@ -20,7 +20,7 @@ from typing import Any, Literal, TypeVar, get_args, get_origin
 import torch
 
 from models.lower.attention_model import LowerModelConfig
-from models.lower.subproblems import LAYOUTS
+from models.lower.subproblems import LAYOUTS, Layout
 from models.problem.instance import InputError
 from models.training.reinforce import OptimConfig
 from models.upper.allocation_model import UpperModelConfig
@@ -107,7 +107,7 @@ class TrainConfig:
     val_seed: int = 4321
     device: str = "cpu"
     threads: int = 0
-    layout: str = "compact"
+    layout: Layout = "compact"
 
     def __post_init__(self) -> None:
         for name in ("epochs", "epoch_size", "batch_size", "val_size"):
@@ -299,7 +299,7 @@ class ITSRunConfig:
     val_seed: int = 4321
     device: str = "cpu"
     threads: int = 0
-    layout: str = "compact"
+    layout: Layout = "compact"
     lower_data_decode: str = "sample"
     #: Optional lower-layer checkpoint (from ``dldrl pretrain``) whose weights the
     #: lower model starts from; set ``its.pretrain_epochs = 0`` to skip pretraining.

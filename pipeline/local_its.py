@@ -158,7 +158,7 @@ class ITSRun:
                     f"from lower_model {config.lower_model}"
                 )
             lower.load_state_dict(init.state_dict())
-        policy = DLDRLPolicy(upper, lower, config.layout)  # type: ignore[arg-type]
+        policy = DLDRLPolicy(upper, lower, config.layout)
         p = config.problem
         holder: list[ITSRun] = []  # the run, once built (the closures need it later)
 
@@ -243,7 +243,7 @@ class ITSRun:
         with torch.no_grad():
             for start in range(0, len(data), 256):
                 b = data.batch(np.arange(start, min(start + 256, len(data))))
-                alloc = self.upper(b.coords, decode, 1, gen)  # type: ignore[arg-type]
+                alloc = self.upper(b.coords, decode, 1, gen)
                 parts.append(
                     subproblems_from_allocation(
                         b.coords,
@@ -253,8 +253,8 @@ class ITSRun:
                         self.upper.n_uavs,
                         self.config.layout,
                     )
-                )  # type: ignore[arg-type]
-        merged = _concat(parts, self.config.layout, self.config.problem.n_tasks)  # type: ignore[arg-type]
+                )
+        merged = _concat(parts, self.config.layout, self.config.problem.n_tasks)
         if limit is not None and merged.size > limit:
             merged = merged.index(torch.arange(limit, device=merged.coords.device))
         return merged
