@@ -62,7 +62,7 @@ def subproblems_from_allocation(
     task_xy = coords[inst[:, None], safe + 1]  # [BV, W, 2]
     depot = coords[inst, 0]  # [BV, 2]
     node_valid = torch.cat([torch.ones(b * v, 1, dtype=torch.bool, device=dev), real], dim=1)
-    if layout == "nslot":
+    if layout == "nslot" and width > 0:
         # Repeat the last allocated node (the depot when the UAV has none), eq. (9).
         cnt = counts.reshape(-1)
         last = torch.where(
@@ -72,6 +72,8 @@ def subproblems_from_allocation(
         )
         task_xy = torch.where(real[..., None], task_xy, last)
         node_valid = torch.ones_like(node_valid)
+    elif layout == "nslot":
+        node_valid = torch.ones_like(node_valid)  # only the depot: nothing to repeat
     else:
         task_xy = torch.where(real[..., None], task_xy, torch.zeros_like(task_xy))
     task_prize = torch.where(

@@ -26,15 +26,26 @@ class MaskedBatchNorm(nn.Module):
         super().__init__()
         self.bn = nn.BatchNorm1d(dim, affine=True)
 
+    def _norm(self, rows: Tensor) -> Tensor:
+        """rows: [k, d], the valid nodes only."""
+        bn = self.bn
+        if self.training and rows.shape[0] < 2:
+            # One value per channel has no batch variance (a lone empty UAV subset in a
+            # batch of one, say): use the running statistics instead of failing.
+            return F.batch_norm(
+                rows, bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0, bn.eps
+            )
+        out: Tensor = bn(rows)
+        return out
+
     def forward(self, x: Tensor, node_valid: Tensor | None) -> Tensor:
         """x: [B, n, d]; node_valid: [B, n] bool or None (all valid)."""
         b, n, d = x.shape
         flat = x.reshape(b * n, d)
         if node_valid is None:
-            out: Tensor = self.bn(flat)
-            return out.view(b, n, d)
+            return self._norm(flat).view(b, n, d)
         idx = node_valid.reshape(-1).nonzero().squeeze(1)
-        normed = self.bn(flat.index_select(0, idx))
+        normed = self._norm(flat.index_select(0, idx))
         return flat.new_zeros(flat.shape).index_copy(0, idx, normed).view(b, n, d)
 
 

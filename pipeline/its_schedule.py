@@ -101,6 +101,11 @@ def its_schedule(cfg: ITSConfig) -> Iterator[Step]:
         yield Step(index, "pretrain_lower", "pretrain", 0, lower_epoch)
         index += 1
         lower_epoch += 1
+    if pretrain:
+        # The upper baseline was built around the untrained lower model; without this
+        # the first upper t-test would reward the pretraining, not the upper policy.
+        yield Step(index, "refresh_baseline", "pretrain", 0)
+        index += 1
     for e in range(1, cfg.epochs + 1):
         if cfg.variant == "independent":
             yield Step(index, "train_upper", "independent", e)

@@ -9,6 +9,7 @@ interface; this module never imports MLflow or Ray.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -35,7 +36,14 @@ from models.training.reinforce import EpochStats, ReinforceTrainer
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from models.upper.dataset import UniformInstanceDataset
 from pipeline.baseline_factory import build_baseline
-from pipeline.config import ITSRunConfig, from_dict, require_device, to_dict
+from pipeline.config import (
+    ConfigError,
+    ITSRunConfig,
+    flatten,
+    from_dict,
+    require_device,
+    to_dict,
+)
 from pipeline.its_schedule import Step, its_schedule
 from storage.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 
@@ -59,18 +67,18 @@ class JsonlCallbacks:
 
     def on_step(self, step: Step, metrics: dict[str, float]) -> None:
         with self.path.open("a", encoding="utf-8") as f:
-            f.write(
-                json.dumps(
-                    {
-                        "step": step.index,
-                        "kind": step.kind,
-                        "phase": step.phase,
-                        "epoch": step.epoch,
-                        **metrics,
-                    }
-                )
-                + "\n"
-            )
+            f.write(json.dumps(step_row(step, metrics)) + "\n")
+
+
+def step_row(step: Step, metrics: dict[str, float]) -> dict[str, Any]:
+    """One learning-curve row: where in the schedule, then the step's metrics."""
+    return {
+        "step": step.index,
+        "kind": step.kind,
+        "phase": step.phase,
+        "epoch": step.epoch,
+        **metrics,
+    }
 
 
 class TensorDataset:
@@ -430,23 +438,46 @@ def run_its_local(
     max_steps: int | None = None,
     progress: bool = True,
 ) -> ITSRun:
-    """Execute the schedule from the cursor; checkpoint ``out`` after every step."""
+    """Execute the schedule from the cursor; checkpoint ``out`` after every step.
+
+    On resume, a given ``config`` must equal the stored one except for
+    ``its.epochs``, which may grow (the schedule of E epochs is a prefix of the
+    schedule of more). The JSON Lines curve beside ``out`` is rewritten from the
+    checkpoint's history, which is written first and so is the authority.
+    """
     out = Path(out)
+    curve = out.with_suffix(".curve.jsonl")
     if resume and out.exists():
         run = ITSRun.resume(out)
+        if config is not None and config != run.config:
+            grown = dataclasses.replace(
+                run.config, its=dataclasses.replace(run.config.its, epochs=config.its.epochs)
+            )
+            if grown != config or config.its.epochs < run.config.its.epochs:
+                given, kept = flatten(config), flatten(run.config)
+                diff = sorted(k for k in given if given[k] != kept.get(k))
+                raise ConfigError(
+                    f"{out}: the config differs from the checkpoint's in {diff}; only "
+                    "its.epochs may change on resume, and only upwards"
+                )
+            run.config = config
+        if callbacks is None:
+            curve.write_text("".join(json.dumps(row) + "\n" for row in run.history))
     else:
         if config is None:
             raise ValueError("a config is needed to start a new ITS run")
         run = ITSRun.create(config)
+        if callbacks is None:
+            curve.write_text("")
     steps = list(its_schedule(run.config.its))
-    cbs = callbacks or JsonlCallbacks(out.with_suffix(".curve.jsonl"))
+    cbs = callbacks or JsonlCallbacks(curve)
     for done, step in enumerate(steps[run.cursor :], start=1):
         t0 = time.perf_counter()
         metrics = run.run_step(step)
         dt = time.perf_counter() - t0
         run.wall_s += dt
         metrics[f"time/{step.kind}_s"] = dt
-        run.history.append({"step": step.index, "kind": step.kind, "epoch": step.epoch, **metrics})
+        run.history.append(step_row(step, metrics))
         run.cursor = step.index + 1
         save_checkpoint(out, run.checkpoint_payload())
         cbs.on_step(step, metrics)

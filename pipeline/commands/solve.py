@@ -48,7 +48,7 @@ def _solve_dldrl(instances: list[Instance], args: argparse.Namespace) -> list[So
         instances,
         args.decode,
         args.samples,
-        max(1, args.batch_size // 4),
+        max(1, args.batch_size // upper.n_uavs),  # B instances route B*V subsets
         gen,
         layout,
     )
@@ -90,6 +90,9 @@ def _solve_kmeans_am(instances: list[Instance], args: argparse.Namespace) -> lis
     )
 
 
+#: Samples per instance with --decode sampling when --samples is not given (paper).
+DEFAULT_SAMPLES = {"dl-drl": 128, "am": 1280, "kmeans-am": 1280}
+
 #: Method name -> solver. Later layers and baselines register here.
 METHODS: dict[str, Solver] = {
     "am": _solve_am,
@@ -114,10 +117,10 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.add_argument(
         "--samples",
         type=int_at_least(1),
-        default=1280,
+        default=None,
         metavar="K",
-        help="samples per instance with --decode sampling (default 1280; the paper uses "
-        "1280 for the AM and 128 for DL-DRL)",
+        help="samples per instance with --decode sampling (default: the paper's, 128 for "
+        "dl-drl and 1280 for am and kmeans-am)",
     )
     p.add_argument(
         "--batch-size",
@@ -150,6 +153,8 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
 
 def run(args: argparse.Namespace) -> int:
     require_device(args.device, "--device")
+    if args.samples is None:
+        args.samples = DEFAULT_SAMPLES.get(args.method, 1)
     instances = load_instances(args.instances)
     solutions = METHODS[args.method](instances, args)
     save_solutions(args.out, solutions)

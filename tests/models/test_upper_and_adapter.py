@@ -139,3 +139,31 @@ def test_upper_loss_gives_no_gradient_to_the_lower_model():
     assert all(p.grad is None for p in policy.lower.parameters())
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.upper.parameters())
     assert not policy.lower.training  # the lower layer stays frozen in eval mode
+
+
+@pytest.mark.parametrize("layout", ["compact", "nslot"])
+def test_zero_task_instances_route_in_both_layouts(layout):
+    torch.manual_seed(0)
+    lower = AttentionModel(SMALL_LOWER).eval()
+    coords = torch.as_tensor(uniform_coords(0, 0, 3, 0))
+    routing = route_allocation(
+        lower,
+        coords,
+        torch.ones(3, 0),
+        torch.full((3,), 2.0, dtype=torch.float64),
+        torch.zeros(3, 0, dtype=torch.long),
+        2,
+        layout,
+    )
+    assert routing.reward.tolist() == [0.0, 0.0, 0.0]
+
+
+def test_masked_batchnorm_survives_a_lone_valid_node_in_training():
+    # A training batch holding one empty UAV subset has only the depot valid.
+    torch.manual_seed(0)
+    lower = AttentionModel(SMALL_LOWER).train()
+    sub = Subproblem(np.zeros(2), np.zeros((0, 2)), np.zeros(0), 2.0, np.zeros(0, dtype=int))
+    batch = pad_subproblems([sub])
+    roll = lower(batch, "sample", 1, torch.Generator().manual_seed(0))
+    assert roll.cost.item() == 0.0
+    assert torch.isfinite(lower.encode(batch)).all()

@@ -17,7 +17,7 @@ def _compact(steps: list[Step]) -> list[str]:
                 "train_upper": f"U{s.epoch}",
                 "generate_lower_data": f"G{s.epoch}",
                 "train_lower": f"L{s.epoch}.{s.slice_index}",
-                "refresh_baseline": f"R{s.epoch}",
+                "refresh_baseline": f"R{s.epoch}",  # R0: after pre-training
             }[s.kind]
         )
     return out
@@ -27,6 +27,7 @@ def test_u4_paper_schedule_first_epochs():
     steps = list(its_schedule(paper_its_config(4, epochs=10)))
     assert _compact(steps) == (
         ["P"] * 5
+        + ["R0"]
         + ["U1", "U2", "U3", "U4", "G4", "L4.0", "L4.1", "L4.2", "L4.3", "R4"]
         + ["U5", "U6", "U7", "U8", "G8", "L8.0", "L8.1", "L8.2", "L8.3", "R8"]
         + ["U9", "G9", "L9.0", "R9", "U10", "G10", "L10.0", "R10"]
@@ -46,7 +47,7 @@ def test_u6_paper_schedule():
         uppers = [f"U{e - 5 + i}" for i in range(6)]
         return uppers + [f"G{e}"] + [f"L{e}.{k}" for k in range(6)] + [f"R{e}"]
 
-    assert tokens == ["P"] * 5 + intensive_block(6) + intensive_block(12) + [
+    assert tokens == ["P"] * 5 + ["R0"] + intensive_block(6) + intensive_block(12) + [
         "U13",
         "G13",
         "L13.0",
@@ -65,13 +66,28 @@ def test_u6_paper_schedule():
         ("no-pretrain", ["U1", "U2", "G2", "L2.0", "L2.1", "R2", "U3", "G3", "L3.0", "R3"]),
         (
             "no-intensive",
-            ["P", "U1", "G1", "L1.0", "R1", "U2", "G2", "L2.0", "R2", "U3", "G3", "L3.0", "R3"],
+            [
+                "P",
+                "R0",
+                "U1",
+                "G1",
+                "L1.0",
+                "R1",
+                "U2",
+                "G2",
+                "L2.0",
+                "R2",
+                "U3",
+                "G3",
+                "L3.0",
+                "R3",
+            ],
         ),
         (
             "no-pretrain-no-intensive",
             ["U1", "G1", "L1.0", "R1", "U2", "G2", "L2.0", "R2", "U3", "G3", "L3.0", "R3"],
         ),
-        ("independent", ["P", "U1", "U2", "U3"]),
+        ("independent", ["P", "R0", "U1", "U2", "U3"]),
     ],
 )
 def test_ablations(variant, expected):

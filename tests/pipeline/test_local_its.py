@@ -11,7 +11,7 @@ import torch
 from models.dldrl import random_allocation_solve, solve_dldrl
 from models.problem.checker import check_all
 from models.problem.generate import generate_instances
-from pipeline.config import ITSRunConfig, from_dict, load_config
+from pipeline.config import ConfigError, ITSRunConfig, from_dict, load_config
 from pipeline.its_schedule import its_schedule
 from pipeline.local_its import ITSRun, run_its_local
 from storage.checkpoints import load_checkpoint
@@ -22,7 +22,7 @@ MICRO = {
     "problem": {"n_tasks": 8, "n_uavs": 2},
     "upper_model": {"n_uavs": 2, "embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
     "lower_model": {"embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
-    # lr 3e-3 makes the lower baseline get replaced at step 4 (L2.0), after which
+    # lr 3e-3 makes the lower baseline get replaced at step 5 (L2.0), after which
     # its evaluation set is built from the upper policy's allocations.
     "upper": {
         "epoch_size": 64,
@@ -48,10 +48,11 @@ def full_micro_run(tmp_path_factory):
     return run_its_local(from_dict(ITSRunConfig, MICRO), path, progress=False), path
 
 
-# Cut points: inside the intensive phase after generating data (4), between its
-# lower epochs (5), after the refresh (7), and inside the alternate phase (9), where
-# the lower baseline's evaluation set comes from the upper policy's allocations.
-@pytest.mark.parametrize("cut", [4, 5, 7, 9])
+# Steps: P R0 U1 U2 G2 L2.0 L2.1 R2 U3 G3 L3.0 R3. Cut points: after generating
+# data (5), between the intensive lower epochs (6), after the refresh (8), and
+# inside the alternate phase (10), where the lower baseline's evaluation set comes
+# from the upper policy's allocations.
+@pytest.mark.parametrize("cut", [5, 6, 8, 10])
 def test_stopped_and_resumed_its_run_equals_uninterrupted(tmp_path, full_micro_run, cut):
     cfg = from_dict(ITSRunConfig, MICRO)
     full, full_path = full_micro_run
@@ -67,7 +68,8 @@ def test_stopped_and_resumed_its_run_equals_uninterrupted(tmp_path, full_micro_r
         a, b = load_checkpoint(full_path)[key], load_checkpoint(part)[key]
         for name in a:
             torch.testing.assert_close(a[name], b[name], rtol=0, atol=0, msg=f"{key}.{name}")
-    assert full.history[4]["lower/baseline_updated"] == 1.0
+    assert full.history[5]["kind"] == "train_lower"
+    assert full.history[5]["lower/baseline_updated"] == 1.0
     for metric in (
         "upper/cost",
         "lower/cost",
@@ -82,9 +84,9 @@ def test_stopped_and_resumed_its_run_equals_uninterrupted(tmp_path, full_micro_r
 
 def test_refresh_step_gives_the_upper_baseline_the_new_lower_model(tmp_path):
     cfg = from_dict(ITSRunConfig, MICRO)
-    run = run_its_local(cfg, tmp_path / "r.pt", max_steps=7, progress=False)
+    run = run_its_local(cfg, tmp_path / "r.pt", max_steps=8, progress=False)
     steps = list(its_schedule(cfg.its))
-    assert steps[6].kind == "refresh_baseline"
+    assert steps[7].kind == "refresh_baseline"
     rollout = run.upper_trainer.baseline.rollout  # type: ignore[attr-defined]
     for name, value in run.lower.state_dict().items():
         torch.testing.assert_close(rollout.policy.lower.state_dict()[name], value, rtol=0, atol=0)
@@ -109,6 +111,30 @@ def test_tiny_u4_run_beats_random_allocation():
     print(f"tiny U4-N20 ITS: trained greedy {t:.2f}, random allocation {r:.2f}")
     # Measured figures are in docs/BENCHMARKS.md; the margin asserted is 1.5 tasks.
     assert t >= r + 1.5, (t, r)
+
+
+def test_pretraining_is_followed_by_a_baseline_refresh(tmp_path):
+    """Without it the first upper t-test compares against the untrained lower model."""
+    cfg = from_dict(ITSRunConfig, MICRO)
+    run = run_its_local(cfg, tmp_path / "p.pt", max_steps=2, progress=False)
+    assert [h["kind"] for h in run.history] == ["pretrain_lower", "refresh_baseline"]
+    rollout = run.upper_trainer.baseline.rollout  # type: ignore[attr-defined]
+    for name, value in run.lower.state_dict().items():
+        torch.testing.assert_close(rollout.policy.lower.state_dict()[name], value, rtol=0, atol=0)
+
+
+def test_resume_accepts_more_epochs_and_refuses_other_changes(tmp_path):
+    cfg = from_dict(ITSRunConfig, MICRO)
+    out = tmp_path / "g.pt"
+    run_its_local(cfg, out, progress=False)
+    more = dataclasses.replace(cfg, its=dataclasses.replace(cfg.its, epochs=4))
+    grown = run_its_local(more, out, resume=True, progress=False)
+    assert grown.cursor == len(list(its_schedule(more.its)))
+    curve = out.with_suffix(".curve.jsonl").read_text().splitlines()
+    assert len(curve) == grown.cursor  # rewritten from history, then appended
+    other = dataclasses.replace(cfg, seed=99, its=more.its)
+    with pytest.raises(ConfigError, match="seed"):
+        run_its_local(other, out, resume=True, progress=False)
 
 
 def test_tiny_config_is_what_the_docs_say():
