@@ -9,6 +9,7 @@ from pathlib import Path
 
 import torch
 
+from models.lower.attention_model import AttentionModel
 from models.problem.instance import InputError, Instance, Solution
 from models.problem.io import load_instances, save_solutions
 from pipeline.commands.argtypes import int_at_least, positive_float
@@ -19,15 +20,21 @@ log = logging.getLogger(__name__)
 Solver = Callable[[list[Instance], argparse.Namespace], list[Solution]]
 
 
-def _solve_am(instances: list[Instance], args: argparse.Namespace) -> list[Solution]:
-    from models.lower.solve import solve_single_uav
+def _lower_model(args: argparse.Namespace) -> tuple[AttentionModel, torch.Generator]:
+    """The lower-layer checkpoint of ``--model`` and a sampling generator from ``--seed``."""
     from pipeline.pretrain_lower import load_lower_model
 
     if args.model is None:
-        raise InputError("--method am needs --model CHECKPOINT")
-    model = load_lower_model(args.model, args.device)
+        raise InputError(f"--method {args.method} needs --model CHECKPOINT (a lower-layer one)")
     gen = torch.Generator(device=args.device)
     gen.manual_seed(args.seed)
+    return load_lower_model(args.model, args.device), gen
+
+
+def _solve_am(instances: list[Instance], args: argparse.Namespace) -> list[Solution]:
+    from models.lower.solve import solve_single_uav
+
+    model, gen = _lower_model(args)
     return solve_single_uav(
         model, instances, args.decode, args.samples, args.batch_size, gen, method="am"
     )
@@ -78,13 +85,8 @@ def _solve_kmeans_vnd(instances: list[Instance], args: argparse.Namespace) -> li
 
 def _solve_kmeans_am(instances: list[Instance], args: argparse.Namespace) -> list[Solution]:
     from baselines.kmeans_am import solve_kmeans_am
-    from pipeline.pretrain_lower import load_lower_model
 
-    if args.model is None:
-        raise InputError("--method kmeans-am needs --model CHECKPOINT (a lower-layer checkpoint)")
-    model = load_lower_model(args.model, args.device)
-    gen = torch.Generator(device=args.device)
-    gen.manual_seed(args.seed)
+    model, gen = _lower_model(args)
     return solve_kmeans_am(
         model, instances, args.decode, args.samples, args.batch_size, gen, seed=args.seed
     )
