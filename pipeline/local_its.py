@@ -13,6 +13,7 @@ import dataclasses
 import json
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -145,6 +146,8 @@ class ITSRun:
     lower_data: SubproblemBatch | None = None
     history: list[dict[str, Any]] = field(default_factory=list)
     wall_s: float = 0.0
+    #: The MLflow run this training logs to, kept so that a resume continues it.
+    tracking_run_id: str = ""
 
     # -- construction --------------------------------------------------------
     @classmethod
@@ -365,6 +368,7 @@ class ITSRun:
             "lower_data": None if ld is None else _batch_tensors(ld),
             "history": self.history,
             "wall_s": self.wall_s,
+            "tracking_run_id": self.tracking_run_id,
         }
 
     @classmethod
@@ -384,6 +388,7 @@ class ITSRun:
         run.policy.lower.eval()
         run.cursor = int(ckpt["cursor"])
         run.wall_s = float(ckpt["wall_s"])
+        run.tracking_run_id = str(ckpt.get("tracking_run_id", ""))
         return run
 
 
@@ -437,6 +442,7 @@ def run_its_local(
     callbacks: ITSCallbacks | None = None,
     max_steps: int | None = None,
     progress: bool = True,
+    make_callbacks: Callable[[ITSRun], ITSCallbacks] | None = None,
 ) -> ITSRun:
     """Execute the schedule from the cursor; checkpoint ``out`` after every step.
 
@@ -470,6 +476,8 @@ def run_its_local(
         if callbacks is None:
             curve.write_text("")
     steps = list(its_schedule(run.config.its))
+    if make_callbacks is not None:  # e.g. MLflow, which needs the run (and its run id)
+        callbacks = make_callbacks(run)
     cbs = callbacks or JsonlCallbacks(curve)
     for done, step in enumerate(steps[run.cursor :], start=1):
         t0 = time.perf_counter()

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from models.problem.instance import InputError
 from pipeline.commands.argtypes import int_at_least
-from pipeline.config import ITSRunConfig, load_config
+from pipeline.config import ITSRunConfig, flatten, load_config
 from pipeline.its_schedule import its_schedule
+from pipeline.local_its import ITSRun
+from pipeline.tracking import MLflowCallbacks, check_tracking_uri
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -23,6 +26,13 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.add_argument("--out", type=Path, required=True, help="checkpoint path to write")
     p.add_argument("--resume", action="store_true", help="continue from --out if it exists")
     p.add_argument("--max-steps", type=int_at_least(1), help="stop after this many steps")
+    p.add_argument(
+        "--tracking-uri",
+        default=os.environ.get("MLFLOW_TRACKING_URI"),
+        help="MLflow store, sqlite:////abs/path.db (default: $MLFLOW_TRACKING_URI; none: "
+        "the JSON Lines curve beside --out only)",
+    )
+    p.add_argument("--experiment", default="dldrl", help="MLflow experiment name")
     p.add_argument("--quiet", action="store_true", help="no per-step progress lines")
 
 
@@ -32,9 +42,34 @@ def run(args: argparse.Namespace) -> int:
     if args.config is None and not (args.resume and args.out.exists()):
         raise InputError("--config is needed unless --resume finds the checkpoint --out")
     config = load_config(args.config, ITSRunConfig) if args.config else None
+    tracker: list[MLflowCallbacks] = []
+
+    def mlflow_callbacks(run: ITSRun) -> MLflowCallbacks:
+        cbs = MLflowCallbacks(
+            args.tracking_uri,
+            args.experiment,
+            run_name=args.out.stem,
+            run_id=run.tracking_run_id or None,
+            params=flatten(run.config),
+        )
+        run.tracking_run_id = cbs.run_id
+        tracker.append(cbs)
+        return cbs
+
+    if args.tracking_uri:
+        check_tracking_uri(args.tracking_uri)
     result = run_its_local(
-        config, args.out, args.resume, max_steps=args.max_steps, progress=not args.quiet
+        config,
+        args.out,
+        args.resume,
+        max_steps=args.max_steps,
+        progress=not args.quiet,
+        make_callbacks=mlflow_callbacks if args.tracking_uri else None,
     )
     total = sum(1 for _ in its_schedule(result.config.its))
+    if tracker:
+        # A run stopped early (--max-steps) is KILLED until a resume finishes it.
+        tracker[0].finish("FINISHED" if result.cursor == total else "KILLED")
+        print(f"MLflow run {tracker[0].run_id} in {args.tracking_uri}")
     print(f"checkpoint {args.out}: step {result.cursor}/{total}, {result.wall_s:.0f} s")
     return 0
