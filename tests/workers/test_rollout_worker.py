@@ -1,0 +1,102 @@
+"""RolloutWorker actors on a real local Ray cluster writing real Parquet shards."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pyarrow as pa
+import pytest
+import ray
+import torch
+
+from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
+from pipeline.lower_data import plan_shards, rollout_shard
+from storage.manifest import DatasetReader, DatasetWriter
+from storage.subset_store import SUBSETS
+from workers.rollout_worker import RolloutWorker
+
+pytestmark = pytest.mark.distributed
+
+UPPER = UpperModelConfig(n_uavs=3, embed_dim=16, n_heads=2, n_layers=1, ff_hidden=32)
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        _node_ip_address="127.0.0.1",
+        logging_level="ERROR",
+        configure_logging=False,
+    )
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def upper():
+    torch.manual_seed(0)
+    return AllocationPolicy(UPPER).eval()
+
+
+def test_instances_do_not_depend_on_the_shard_split(upper):
+    a = plan_shards(seed=7, n_instances=10, per_shard=4, n_tasks=9, decode="greedy")
+    b = plan_shards(seed=7, n_instances=10, per_shard=10, n_tasks=9, decode="greedy")
+    assert [s.count for s in a] == [4, 4, 2]
+    rows_a = pa.concat_tables([rollout_shard(upper, s) for s in a])
+    rows_b = rollout_shard(upper, b[0])
+    assert rows_a.equals(rows_b)
+    assert rows_b.num_rows == 10 * 3  # V subsets per instance
+
+
+def test_two_workers_fill_a_dataset_with_exactly_the_planned_shards(ray_cluster, upper, tmp_path):
+    specs = plan_shards(seed=3, n_instances=24, per_shard=4, n_tasks=12)
+    weights = ray.put(upper.state_dict())  # once per policy version
+    workers = [
+        RolloutWorker.remote(f"w{i}", dataclasses.asdict(UPPER), str(tmp_path)) for i in range(2)
+    ]
+    ray.get([w.set_weights.remote(5, weights) for w in workers], timeout=120)
+    refs = [
+        workers[i % 2].write_shard.remote("lower-e1", len(specs), s) for i, s in enumerate(specs)
+    ]
+    records = ray.get(refs, timeout=300)  # submit everything, then wait once
+    assert sorted(r["index"] for r in records) == list(range(len(specs)))
+    assert {r["worker_id"] for r in records} == {"w0", "w1"}
+    assert {r["policy_version"] for r in records} == {5}
+    manifest = DatasetWriter(tmp_path, "lower-e1", SUBSETS, len(specs)).finalize()
+    assert manifest.complete
+    assert [s.index for s in manifest.shards] == list(range(len(specs)))
+    reader = DatasetReader(tmp_path, "lower-e1", SUBSETS)
+    for spec, (record, table) in zip(specs, reader.iter_shards(), strict=True):
+        # what a worker wrote is exactly what the same spec rolls out locally
+        assert record.index == spec.index
+        assert record.instance_range == (spec.start, spec.start + spec.count)
+        assert table.equals(rollout_shard(upper, spec))
+
+
+def test_a_killed_worker_leaves_no_duplicates_or_gaps(ray_cluster, upper, tmp_path):
+    specs = plan_shards(seed=4, n_instances=20, per_shard=4, n_tasks=10)
+    weights = ray.put(upper.state_dict())
+    first = RolloutWorker.remote("first", dataclasses.asdict(UPPER), str(tmp_path))
+    ray.get(first.set_weights.remote(1, weights), timeout=120)
+    ray.get([first.write_shard.remote("d", len(specs), s) for s in specs[:2]], timeout=300)
+    ray.kill(first)  # dies in the middle of the dataset
+    writer = DatasetWriter(tmp_path, "d", SUBSETS, len(specs))
+    assert writer.missing_shards() == [2, 3, 4]
+    second = RolloutWorker.remote("second", dataclasses.asdict(UPPER), str(tmp_path))
+    ray.get(second.set_weights.remote(1, weights), timeout=120)
+    ray.get(
+        [second.write_shard.remote("d", len(specs), specs[i]) for i in writer.missing_shards()],
+        timeout=300,
+    )
+    manifest = writer.finalize()
+    assert [s.index for s in manifest.shards] == list(range(len(specs)))
+    assert [s.worker_id for s in manifest.shards] == ["first"] * 2 + ["second"] * 3
+    assert manifest.total_rows == 20 * 3
+
+
+def test_a_worker_without_weights_refuses_to_write(ray_cluster, tmp_path):
+    w = RolloutWorker.remote("empty", dataclasses.asdict(UPPER), str(tmp_path))
+    spec = plan_shards(seed=1, n_instances=2, per_shard=2, n_tasks=5)[0]
+    with pytest.raises(ray.exceptions.RayTaskError, match="no policy weights"):
+        ray.get(w.write_shard.remote("x", 1, spec), timeout=120)

@@ -1,0 +1,66 @@
+"""The ``RolloutWorker`` Ray actor: a thin CPU shell over :mod:`pipeline.lower_data`.
+
+It receives the upper policy's weights by object reference, once per policy
+version, and writes lower-layer subset shards into a dataset of the shard store.
+Each shard is written by exactly one worker, to a temporary name and renamed in
+place, with its sidecar record; the coordinator finalises the dataset.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import ray
+import torch
+
+from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
+from pipeline.config import from_dict
+from pipeline.lower_data import ShardSpec, rollout_shard
+from storage.manifest import DatasetWriter
+from storage.subset_store import SUBSETS
+
+
+@ray.remote(num_cpus=1)
+class RolloutWorker:
+    def __init__(
+        self,
+        worker_id: str,
+        upper_config: dict[str, Any],
+        store_root: str,
+        layout: str = "compact",
+        threads: int = 1,
+    ) -> None:
+        torch.set_num_threads(threads)  # one core per actor: no oversubscription
+        self.worker_id = worker_id
+        self.store_root = store_root
+        self.layout = layout
+        self.upper = AllocationPolicy(from_dict(UpperModelConfig, upper_config)).eval()
+        self.version = -1
+
+    def set_weights(self, version: int, state: dict[str, torch.Tensor]) -> int:
+        """Load policy ``version`` (Ray resolves the object reference to ``state``)."""
+        if version != self.version:
+            self.upper.load_state_dict(state)
+            self.version = version
+        return self.version
+
+    def write_shard(self, dataset_id: str, planned_shards: int, spec: ShardSpec) -> dict[str, Any]:
+        """Roll the current policy over ``spec``'s instances and write its shard."""
+        if self.version < 0:
+            raise RuntimeError(f"worker {self.worker_id}: no policy weights received yet")
+        table = rollout_shard(self.upper, spec, self.layout)  # type: ignore[arg-type]
+        writer = DatasetWriter(
+            self.store_root, dataset_id, SUBSETS, planned_shards, worker_id=self.worker_id
+        )
+        record = writer.write_shard(
+            spec.index,
+            table,
+            seed=spec.seed,
+            instance_range=(spec.start, spec.start + spec.count),
+            policy_version=self.version,
+        )
+        return record.to_json()
+
+    def pid(self) -> int:
+        return os.getpid()
