@@ -15,10 +15,10 @@ samples: 25 600 / K instances), 512 routes per gradient step.
 from __future__ import annotations
 
 import argparse
-import time
 
 import torch
 
+from benchmarks.timed_training import train_for
 from models.lower.attention_model import AttentionModel
 from models.lower.dataset import UniformOPDataset
 from models.training.baselines import (
@@ -27,7 +27,6 @@ from models.training.baselines import (
     RolloutBaseline,
     SharedSampleBaseline,
     WarmupBaseline,
-    greedy_costs,
 )
 from models.training.reinforce import OptimConfig, ReinforceTrainer
 
@@ -57,19 +56,14 @@ def main() -> None:
         bl = SharedSampleBaseline(args.samples)
     trainer: ReinforceTrainer[object] = ReinforceTrainer(model, bl, OptimConfig(args.lr), seed=0)
     print(f"# baseline={args.baseline} lr={args.lr} threads={args.threads} OP{n}")
-    print(f"init greedy {-greedy_costs(model, test, 1000).mean():.3f}", flush=True)
-    t0, seen, epoch = time.time(), 0, 0
-    while time.time() - t0 < args.minutes * 60:
-        data = UniformOPDataset.generate(n, 25600 // bl.samples, 1000 + epoch)
-        stats = trainer.train_epoch(data, 512 // bl.samples)
-        seen += len(data)
-        epoch += 1
-        greedy = -greedy_costs(model, test, 1000).mean()
-        print(
-            f"{time.time() - t0:7.1f}s seen={seen} cost={stats.cost:.3f} "
-            f"p={stats.baseline_p_value} upd={stats.baseline_updated} greedy={greedy:.3f}",
-            flush=True,
-        )
+    train_for(
+        trainer,
+        lambda e: UniformOPDataset.generate(n, 25600 // bl.samples, 1000 + e),
+        512 // bl.samples,
+        args.minutes,
+        test,
+        1000,
+    )
 
 
 if __name__ == "__main__":

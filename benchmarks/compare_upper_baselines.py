@@ -15,10 +15,10 @@ side by side with one thread each::
 from __future__ import annotations
 
 import argparse
-import time
 
 import torch
 
+from benchmarks.timed_training import train_for
 from models.dldrl import DLDRLPolicy
 from models.lower.attention_model import AttentionModel
 from models.lower.dataset import UniformOPDataset
@@ -27,7 +27,6 @@ from models.training.baselines import (
     RolloutBaseline,
     SharedSampleBaseline,
     WarmupBaseline,
-    greedy_costs,
 )
 from models.training.reinforce import OptimConfig, ReinforceTrainer
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
@@ -69,19 +68,14 @@ def main() -> None:
         policy, bl, OptimConfig(1e-4, 0.995, 3.0), seed=0, parameters=policy.trainable_parameters()
     )
     print(f"# upper baseline={args.baseline} U{v}-N{n} threads={args.threads}")
-    print(f"init greedy {-greedy_costs(policy, test, 200).mean():.3f}", flush=True)
-    t0, seen, epoch = time.time(), 0, 0
-    while time.time() - t0 < args.minutes * 60:
-        data = UniformInstanceDataset.generate(n, 2048 // bl.samples, 2000 + epoch)
-        stats = trainer.train_epoch(data, 128 // bl.samples)
-        seen += len(data)
-        epoch += 1
-        greedy = -greedy_costs(policy, test, 200).mean()
-        print(
-            f"{time.time() - t0:7.1f}s seen={seen} cost={stats.cost:.3f} "
-            f"p={stats.baseline_p_value} upd={stats.baseline_updated} greedy={greedy:.3f}",
-            flush=True,
-        )
+    train_for(
+        trainer,
+        lambda e: UniformInstanceDataset.generate(n, 2048 // bl.samples, 2000 + e),
+        128 // bl.samples,
+        args.minutes,
+        test,
+        200,
+    )
 
 
 if __name__ == "__main__":

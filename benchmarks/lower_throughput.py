@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import platform
 import time
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -40,7 +41,7 @@ def allocation_subsets(batch: int, n_tasks: int, n_uavs: int, seed: int) -> list
     return subs[:batch]
 
 
-def time_it(fn, repeats: int) -> float:
+def time_it(fn: Callable[[], None], repeats: int) -> float:
     fn()  # warm-up
     t0 = time.perf_counter()
     for _ in range(repeats):

@@ -72,7 +72,7 @@ def main() -> None:
                 alloc.uav[:, 0],
                 args.uavs,
                 layout,
-            )  # type: ignore[arg-type]
+            )
             routing = time.perf_counter() - t1
         results[layout] = args.batch / dt
         print(f"{layout:<8} {args.batch / dt:>13.1f} {routing:>19.2f}", flush=True)
