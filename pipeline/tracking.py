@@ -10,7 +10,9 @@ is logged once as params. A resumed run continues the same MLflow run id.
 from __future__ import annotations
 
 import math
+import os
 import time
+from pathlib import Path
 from typing import Any
 
 from models.problem.instance import InputError
@@ -18,6 +20,24 @@ from pipeline.its_schedule import Step
 
 #: MLflow accepts at most 100 params per log_batch call.
 _PARAMS_PER_BATCH = 100
+
+
+#: Where the project keeps its MLflow store and registry when nothing else is said.
+DEFAULT_HOME = "~/.dldrl"
+
+
+def default_tracking_uri() -> str:
+    """``$MLFLOW_TRACKING_URI``, else the sqlite store under ``$DLDRL_HOME`` (``~/.dldrl``).
+
+    The README set-up registers the shipped models here, so that
+    ``models:/dldrl-u4-n80@champion`` resolves with no environment variable set.
+    """
+    env = os.environ.get("MLFLOW_TRACKING_URI")
+    if env:
+        return check_tracking_uri(env)
+    home = Path(os.environ.get("DLDRL_HOME", DEFAULT_HOME)).expanduser().resolve()
+    home.mkdir(parents=True, exist_ok=True)
+    return f"sqlite:///{home / 'mlflow.db'}"
 
 
 def check_tracking_uri(uri: str) -> str:
