@@ -21,37 +21,28 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from models.adapter import subproblems_from_allocation
 from models.dldrl import DLDRLPolicy
 from models.lower.attention_model import AttentionModel, LowerModelConfig
-from models.lower.dataset import UniformOPDataset
 from models.lower.subproblems import Layout, SubproblemBatch
 from models.seeding import derive_seed
-from models.training.baselines import (
-    RolloutBaseline,
-    WarmupBaseline,
-    greedy_costs,
-)
-from models.training.protocols import Dataset
-from models.training.reinforce import EpochStats, ReinforceTrainer
+from models.training.reinforce import ReinforceTrainer
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from models.upper.dataset import UniformInstanceDataset
-from pipeline.baseline_factory import build_baseline
-from pipeline.config import (
-    ConfigError,
-    ITSRunConfig,
-    flatten,
-    from_dict,
-    require_device,
-    to_dict,
-)
+from pipeline.config import ConfigError, ITSRunConfig, flatten, from_dict, to_dict
 from pipeline.its_schedule import Step, its_schedule
+from pipeline.layer_training import (
+    SHUFFLE,
+    LowerLayer,
+    TensorDataset,
+    UpperLayer,
+    allocate_subsets,
+    batch_tensors,
+    build_models,
+    upper_epoch_data,
+)
 from storage.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 
 log = logging.getLogger(__name__)
-
-# Stream keys for derive_seed: each kind of data has its own stream.
-PRETRAIN, UPPER, UPPER_EVAL, LOWER_EVAL, SHUFFLE = 11, 12, 13, 14, 15
 
 
 class ITSCallbacks(Protocol):
@@ -82,66 +73,13 @@ def step_row(step: Step, metrics: dict[str, float]) -> dict[str, Any]:
     }
 
 
-class TensorDataset:
-    """A fixed, padded batch of lower subproblems usable as a trainer dataset."""
-
-    def __init__(self, batch: SubproblemBatch) -> None:
-        self.data = batch
-
-    def __len__(self) -> int:
-        return self.data.size
-
-    def batch(self, idx: np.ndarray) -> SubproblemBatch:
-        return self.data.index(torch.from_numpy(idx).to(self.data.coords.device))
-
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        """The tensors; a baseline stores them because they cannot be redrawn."""
-        return _batch_tensors(self.data)
-
-    @classmethod
-    def from_state_dict(cls, state: dict[str, torch.Tensor]) -> TensorDataset:
-        return cls(SubproblemBatch(**state))
-
-
-class StoredUniformOP(UniformOPDataset):
-    """A uniform OP evaluation set that a baseline stores whole in its checkpoint.
-
-    The lower layer's evaluation set is uniform OP until the upper layer has
-    produced allocations, and allocation-based after; which one the k-th set is
-    depends on *when* it was drawn, so it cannot be redrawn from k on resume.
-    """
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"coords": torch.from_numpy(self.coords), "max_distance": self.max_distance}
-
-
-def restore_eval_set(state: dict[str, Any], device: str) -> Dataset[Any]:
-    if "max_distance" in state:
-        return StoredUniformOP(state["coords"].numpy(), float(state["max_distance"]), device)
-    return TensorDataset.from_state_dict({k: v.to(device) for k, v in state.items()})
-
-
-def _batch_tensors(b: SubproblemBatch) -> dict[str, torch.Tensor]:
-    return {
-        "coords": b.coords,
-        "prizes": b.prizes,
-        "node_valid": b.node_valid,
-        "choosable": b.choosable,
-        "max_length": b.max_length,
-        "task_ids": b.task_ids,
-    }
-
-
 @dataclass
 class ITSRun:
-    """Both layers, their trainers, and where the schedule stands."""
+    """Both layers, sharing one lower model, and where the schedule stands."""
 
     config: ITSRunConfig
-    upper: AllocationPolicy
-    lower: AttentionModel
-    policy: DLDRLPolicy
-    upper_trainer: ReinforceTrainer[Any]
-    lower_trainer: ReinforceTrainer[Any]
+    upper_layer: UpperLayer
+    lower_layer: LowerLayer
     cursor: int = 0
     lower_data: SubproblemBatch | None = None
     history: list[dict[str, Any]] = field(default_factory=list)
@@ -152,93 +90,33 @@ class ITSRun:
     # -- construction --------------------------------------------------------
     @classmethod
     def create(cls, config: ITSRunConfig) -> ITSRun:
-        if config.threads:
-            torch.set_num_threads(config.threads)
-        require_device(config.device, "device")
-        torch.manual_seed(config.seed)
-        dev = config.device
-        upper = AllocationPolicy(config.upper_model).to(dev)
-        lower = AttentionModel(config.lower_model).to(dev)
-        if config.lower_init:
-            from pipeline.pretrain_lower import load_lower_model
+        upper, lower = build_models(config)
+        # One lower model, trained by the lower layer and routing for the upper one.
+        return cls(config, UpperLayer(config, upper, lower), LowerLayer(config, lower, upper))
 
-            init = load_lower_model(config.lower_init, dev)
-            if init.config != config.lower_model:
-                raise CheckpointError(
-                    f"lower_init {config.lower_init}: its architecture {init.config} differs "
-                    f"from lower_model {config.lower_model}"
-                )
-            lower.load_state_dict(init.state_dict())
-        policy = DLDRLPolicy(upper, lower, config.layout)
-        p = config.problem
-        holder: list[ITSRun] = []  # the run, once built (the closures need it later)
+    @property
+    def upper(self) -> AllocationPolicy:
+        return self.upper_layer.upper
 
-        def upper_eval(k: int) -> UniformInstanceDataset:
-            return UniformInstanceDataset.generate(
-                p.n_tasks,
-                config.upper.baseline.eval_size,
-                derive_seed(config.seed, UPPER_EVAL, k),
-                p.max_distance,
-                dev,
-            )
+    @property
+    def lower(self) -> AttentionModel:
+        return self.lower_layer.lower
 
-        def lower_eval(k: int) -> Dataset[Any]:
-            # Before the first allocation-driven phase, and for DL-DRL-I, the lower
-            # layer is evaluated on uniform OP; afterwards on the upper's allocations.
-            if not holder or holder[0].lower_data is None:
-                return StoredUniformOP.generate(
-                    p.lower_tasks,
-                    config.lower.baseline.eval_size,
-                    derive_seed(config.seed, LOWER_EVAL, k),
-                    p.max_distance,
-                    dev,
-                )
-            return TensorDataset(
-                holder[0].allocate_subsets(upper_eval(10_000 + k), config.lower.baseline.eval_size)
-            )
+    @property
+    def policy(self) -> DLDRLPolicy:
+        return self.upper_layer.policy
 
-        upper_trainer: ReinforceTrainer[Any] = ReinforceTrainer(
-            policy,
-            build_baseline(config.upper.baseline, policy, upper_eval, 256),
-            config.upper.optim,
-            config.seed,
-            parameters=policy.trainable_parameters(),
-        )
-        lower_trainer: ReinforceTrainer[Any] = ReinforceTrainer(
-            lower,
-            build_baseline(
-                config.lower.baseline,
-                lower,
-                lower_eval,
-                1024,
-                lambda state: restore_eval_set(state, dev),
-            ),
-            config.lower.optim,
-            config.seed + 1,
-        )
-        holder.append(cls(config, upper, lower, policy, upper_trainer, lower_trainer))
-        return holder[0]
+    @property
+    def upper_trainer(self) -> ReinforceTrainer[Any]:
+        return self.upper_layer.trainer
+
+    @property
+    def lower_trainer(self) -> ReinforceTrainer[Any]:
+        return self.lower_layer.trainer
 
     # -- data ------------------------------------------------------------------
     def upper_epoch_data(self, epoch: int) -> UniformInstanceDataset:
-        p = self.config.problem
-        return UniformInstanceDataset.generate(
-            p.n_tasks,
-            self.config.upper.epoch_size,
-            derive_seed(self.config.seed, UPPER, epoch),
-            p.max_distance,
-            self.config.device,
-        )
-
-    def upper_validation(self) -> UniformInstanceDataset:
-        p = self.config.problem
-        return UniformInstanceDataset.generate(
-            p.n_tasks,
-            self.config.upper.val_size,
-            self.config.val_seed,
-            p.max_distance,
-            self.config.device,
-        )
+        return upper_epoch_data(self.config, epoch)
 
     def allocate_subsets(
         self,
@@ -248,51 +126,16 @@ class ITSRun:
         seed: int = 0,
     ) -> SubproblemBatch:
         """Roll the upper policy over ``data`` and return the V*len(data) UAV subsets."""
-        gen = torch.Generator(device=self.config.device).manual_seed(seed)
-        self.upper.eval()
-        parts = []
-        with torch.no_grad():
-            for start in range(0, len(data), 256):
-                b = data.batch(np.arange(start, min(start + 256, len(data))))
-                alloc = self.upper(b.coords, decode, 1, gen)
-                parts.append(
-                    subproblems_from_allocation(
-                        b.coords,
-                        b.prizes,
-                        b.max_length,
-                        alloc.uav[:, 0],
-                        self.upper.n_uavs,
-                        self.config.layout,
-                    )
-                )
-        merged = _concat(parts, self.config.layout, self.config.problem.n_tasks)
-        if limit is not None and merged.size > limit:
-            merged = merged.index(torch.arange(limit, device=merged.coords.device))
-        return merged
+        return allocate_subsets(self.upper, data, self.config.layout, limit, decode, seed)
 
     # -- steps -----------------------------------------------------------------
     def run_step(self, step: Step) -> dict[str, float]:
         cfg = self.config
-        p = cfg.problem
         metrics: dict[str, float] = {}
         if step.kind == "pretrain_lower":
-            data = UniformOPDataset.generate(
-                p.lower_tasks,
-                cfg.lower.epoch_size,
-                derive_seed(cfg.seed, PRETRAIN, step.lower_epoch),
-                p.max_distance,
-                cfg.device,
-            )
-            metrics = self._lower_epoch(data)
+            metrics = self.lower_layer.pretrain_epoch(step.lower_epoch)
         elif step.kind == "train_upper":
-            stats = self.upper_trainer.train_epoch(
-                self.upper_epoch_data(step.epoch),
-                self._per_step(cfg.upper.batch_size, self.upper_trainer),
-            )
-            metrics = stats.metrics("upper")
-            metrics["upper/val_greedy_objective"] = -float(
-                greedy_costs(self.policy, self.upper_validation(), 256).mean()
-            )
+            metrics = self.upper_layer.train_epoch(step.epoch)
         elif step.kind == "generate_lower_data":
             t0 = time.perf_counter()
             subsets = self.allocate_subsets(
@@ -309,6 +152,7 @@ class ITSRun:
             self.lower_data = subsets.index(
                 order.to(subsets.coords.device)
             )  # shuffled, as Algorithm 1 asks
+            self.lower_layer.use_allocations = True
             dt = time.perf_counter() - t0
             metrics = {
                 "rollout/subsets": float(subsets.size),
@@ -332,25 +176,10 @@ class ITSRun:
                     min(n, cfg.lower.epoch_size), device=self.lower_data.coords.device
                 )
                 part = self.lower_data.index(keep)
-            metrics = self._lower_epoch(TensorDataset(part))
+            metrics = self.lower_layer.train_chunks([TensorDataset(part)])
         elif step.kind == "refresh_baseline":
-            bl = self.upper_trainer.baseline
-            rollout = bl.rollout if isinstance(bl, WarmupBaseline) else bl
-            if isinstance(rollout, RolloutBaseline):
-                rollout.policy.load_lower(self.lower.state_dict())  # type: ignore[attr-defined]
-                rollout.revalue()
-                metrics = {"baseline/upper_eval_cost": float(rollout.values.mean())}
+            metrics = self.upper_layer.refresh_baseline()
         return metrics
-
-    def _per_step(self, batch_size: int, trainer: ReinforceTrainer[Any]) -> int:
-        return max(1, batch_size // trainer.baseline.samples)
-
-    def _lower_epoch(self, data: Dataset[Any]) -> dict[str, float]:
-        stats: EpochStats = self.lower_trainer.train_epoch(
-            data, self._per_step(self.config.lower.batch_size, self.lower_trainer)
-        )
-        self.lower.eval()
-        return stats.metrics("lower")
 
     # -- persistence -------------------------------------------------------------
     def checkpoint_payload(self) -> dict[str, Any]:
@@ -365,7 +194,7 @@ class ITSRun:
             "upper_trainer": self.upper_trainer.state_dict(),
             "lower_trainer": self.lower_trainer.state_dict(),
             "cursor": self.cursor,
-            "lower_data": None if ld is None else _batch_tensors(ld),
+            "lower_data": None if ld is None else batch_tensors(ld),
             "history": self.history,
             "wall_s": self.wall_s,
             "tracking_run_id": self.tracking_run_id,
@@ -382,6 +211,7 @@ class ITSRun:
             if ckpt["lower_data"] is None
             else SubproblemBatch(**ckpt["lower_data"]).to(run.config.device)
         )
+        run.lower_layer.use_allocations = run.lower_data is not None
         run.history = list(ckpt["history"])
         run.upper_trainer.load_state_dict(ckpt["upper_trainer"])
         run.lower_trainer.load_state_dict(ckpt["lower_trainer"])
@@ -412,27 +242,6 @@ def load_dldrl_models(
         msg = " ".join(str(exc).split())[:300]
         raise CheckpointError(f"{path}: DL-DRL checkpoint does not fit its config: {msg}") from None
     return upper.eval(), lower.eval(), layout
-
-
-def _concat(parts: list[SubproblemBatch], layout: Layout, n_tasks: int) -> SubproblemBatch:
-    """Concatenate padded batches, re-padding compact ones to a common width."""
-    width = max(p.n_slots for p in parts)
-
-    def pad(t: torch.Tensor, w: int, value: float | int | bool) -> torch.Tensor:
-        extra = w - t.shape[1]
-        if extra == 0:
-            return t
-        fill = torch.full((t.shape[0], extra, *t.shape[2:]), value, dtype=t.dtype, device=t.device)
-        return torch.cat([t, fill], dim=1)
-
-    return SubproblemBatch(
-        coords=torch.cat([pad(p.coords, width + 1, 0.0) for p in parts]),
-        prizes=torch.cat([pad(p.prizes, width + 1, 0.0) for p in parts]),
-        node_valid=torch.cat([pad(p.node_valid, width + 1, layout == "nslot") for p in parts]),
-        choosable=torch.cat([pad(p.choosable, width + 1, False) for p in parts]),
-        max_length=torch.cat([p.max_length for p in parts]),
-        task_ids=torch.cat([pad(p.task_ids, width, -1) for p in parts]),
-    )
 
 
 def run_its_local(

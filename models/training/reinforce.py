@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 from typing import Any, Generic
 
@@ -89,10 +89,23 @@ class ReinforceTrainer(Generic[BatchT]):
         optim: OptimConfig,
         seed: int,
         parameters: list[nn.Parameter] | None = None,
+        forward: nn.Module | None = None,
+        rank: int = 0,
+        world: int = 1,
     ) -> None:
         """``parameters`` defaults to all of the policy's; the upper layer passes only
-        its own so that the frozen lower model is not in the optimiser."""
+        its own so that the frozen lower model is not in the optimiser.
+
+        ``forward`` is what computes the training rollouts, by default the policy
+        itself; a data-parallel learner passes the policy wrapped in
+        DistributedDataParallel, with its ``rank`` among ``world`` replicas. The
+        baseline and the checkpoints always see the unwrapped policy.
+        """
+        if not 0 <= rank < world:
+            raise ValueError(f"rank {rank} must be in 0..{world - 1}")
         self.policy = policy
+        self.forward: Any = policy if forward is None else forward
+        self.rank, self.world = rank, world
         self.baseline = baseline
         self.optim_config = optim
         self.parameters = list(policy.parameters()) if parameters is None else parameters
@@ -103,7 +116,8 @@ class ReinforceTrainer(Generic[BatchT]):
         )
         device = next(policy.parameters()).device
         self.generator = torch.Generator(device=device)
-        self.generator.manual_seed(seed)
+        # Replicas sample different solutions for their different rows.
+        self.generator.manual_seed(seed + 7919 * rank)
         self.shuffle_rng = np.random.default_rng(seed)
         self.epoch = 0
         self.batches_done = 0
@@ -115,44 +129,54 @@ class ReinforceTrainer(Generic[BatchT]):
         on_batch: BatchCallback | None = None,
     ) -> EpochStats:
         """One pass over ``dataset`` in shuffled mini-batches, then the baseline's epoch end."""
+        return self.train_chunks([dataset], batch_size, on_batch)
+
+    def train_chunks(
+        self,
+        chunks: Iterable[Dataset[BatchT]],
+        batch_size: int,
+        on_batch: BatchCallback | None = None,
+    ) -> EpochStats:
+        """One epoch over a sequence of datasets, each shuffled within itself.
+
+        This is how the lower layer starts training on the first finished shards of a
+        dataset that is still being generated: ``chunks`` may be a generator that
+        blocks until its next shard is written. The baseline values are computed per
+        chunk (they depend only on the chunk), and the baseline's epoch end runs once.
+        With one chunk this is exactly :meth:`train_epoch`.
+        """
         if batch_size < 1:
             raise ValueError("batch_size must be >= 1")
         start_t = time.perf_counter()
-        precomputed = self.baseline.prepare_epoch(dataset, batch_size)
-        order = self.shuffle_rng.permutation(len(dataset))
-        n_batches = math.ceil(len(order) / batch_size)
         self.policy.train()
         lr = self.optimizer.param_groups[0]["lr"]
         sum_cost = sum_loss = sum_norm = 0.0
-        for k in range(n_batches):
-            idx = order[k * batch_size : (k + 1) * batch_size]
-            batch = dataset.batch(idx)
-            rollout = self.policy(batch, "sample", self.baseline.samples, self.generator)
-            cost, ll = rollout.cost, rollout.log_likelihood
-            bl = self.baseline.eval(
-                cost, None if precomputed is None else precomputed[torch.from_numpy(idx)]
-            )
-            loss = ((cost - bl).detach() * ll).mean()
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            norm = nn.utils.clip_grad_norm_(self.parameters, self.optim_config.max_grad_norm)
-            self.optimizer.step()
-            c = float(cost.mean())
-            sum_cost += c * len(idx)
-            sum_loss += float(loss.detach()) * len(idx)
-            sum_norm += float(norm)
-            self.batches_done += 1
-            if on_batch is not None:
-                on_batch(k + 1, n_batches, c)
+        n_rows = n_batches = 0
+        for dataset in chunks:
+            precomputed = self.baseline.prepare_epoch(dataset, batch_size)
+            self.policy.train()  # the baseline's greedy rollout may have set eval mode
+            order = self.shuffle_rng.permutation(len(dataset))
+            chunk_batches = math.ceil(len(order) / batch_size)
+            for k in range(chunk_batches):
+                idx = order[k * batch_size : (k + 1) * batch_size]
+                c, loss, norm = self._step(dataset, idx, precomputed)
+                sum_cost += c * len(idx)
+                sum_loss += loss * len(idx)
+                sum_norm += norm
+                n_batches += 1
+                self.batches_done += 1
+                if on_batch is not None:
+                    on_batch(k + 1, chunk_batches, c)
+            n_rows += len(order)
         report = self.baseline.epoch_end(self.policy, self.epoch)
         self.scheduler.step()
         stats = EpochStats(
             epoch=self.epoch,
-            cost=sum_cost / max(len(order), 1),
-            loss=sum_loss / max(len(order), 1),
+            cost=sum_cost / max(n_rows, 1),
+            loss=sum_loss / max(n_rows, 1),
             grad_norm=sum_norm / max(n_batches, 1),
             lr=lr,
-            instances=len(order),
+            instances=n_rows,
             seconds=time.perf_counter() - start_t,
             baseline_updated=report.updated,
             baseline_p_value=report.p_value,
@@ -161,6 +185,30 @@ class ReinforceTrainer(Generic[BatchT]):
         )
         self.epoch += 1
         return stats
+
+    def _step(
+        self, dataset: Dataset[BatchT], idx: np.ndarray, precomputed: torch.Tensor | None
+    ) -> tuple[float, float, float]:
+        """One gradient step on ``idx``; under data parallelism, on this rank's share.
+
+        Every rank draws the same shuffled order (same seed) and takes every
+        ``world``-th row of each batch; the wrapped ``forward`` module (torch's
+        DistributedDataParallel) averages the gradients in ``backward``.
+        """
+        if self.world > 1:
+            idx = idx[self.rank :: self.world]
+        batch = dataset.batch(idx)
+        rollout = self.forward(batch, "sample", self.baseline.samples, self.generator)
+        cost, ll = rollout.cost, rollout.log_likelihood
+        bl = self.baseline.eval(
+            cost, None if precomputed is None else precomputed[torch.from_numpy(idx)]
+        )
+        loss = ((cost - bl).detach() * ll).mean()
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        norm = nn.utils.clip_grad_norm_(self.parameters, self.optim_config.max_grad_norm)
+        self.optimizer.step()
+        return float(cost.mean()), float(loss.detach()), float(norm)
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume: weights, optimiser, baseline, RNGs, epoch."""
