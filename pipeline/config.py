@@ -286,6 +286,58 @@ def _upper_train() -> LayerTrainConfig:
 
 
 @dataclass(frozen=True)
+class PipelineConfig:
+    """How the Ray pipeline (``pipeline/run_its.py``) spreads an ITS run over actors.
+
+    The single-process executor ignores this section. ``store`` and
+    ``tracking_uri`` may be left empty here and given by flags or the environment
+    (``DLDRL_STORE``, ``MLFLOW_TRACKING_URI``); Ray jobs run in a temporary copy of
+    the working directory, so both must be absolute.
+    """
+
+    #: CPU actors that roll the upper policy into lower-layer shards.
+    rollout_workers: int = 2
+    rollout_threads: int = 1
+    #: Instances per lower-layer shard (each holds V subsets per instance).
+    shard_instances: int = 256
+    #: GPUs per learner replica; 0 trains on CPU. With GPUs set ``device = "cuda"``.
+    learner_gpus: float = 0.0
+    learner_cpus: float = 1.0
+    learner_threads: int = 0
+    #: Data-parallel replicas per layer (torch.distributed DDP across learner actors).
+    upper_replicas: int = 1
+    lower_replicas: int = 1
+    #: Optional custom Ray resource that learner / rollout actors must be placed on
+    #: (the node types of ray_cluster.yaml advertise ``learner`` and ``rollout``).
+    learner_resource: str = ""
+    rollout_resource: str = ""
+    store: str = ""
+    tracking_uri: str = ""
+    experiment: str = "dldrl"
+    #: Registered model name; empty: ``dldrl-u{V}-n{N}``.
+    model_name: str = ""
+    register: bool = True
+    #: How long a learner waits for a shard that no worker delivers.
+    shard_timeout_s: float = 900.0
+    #: Retries of a shard whose worker died before a fresh worker takes over.
+    shard_retries: int = 3
+
+    def __post_init__(self) -> None:
+        for name in ("rollout_workers", "rollout_threads", "shard_instances"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"pipeline: {name} must be >= 1")
+        for name in ("upper_replicas", "lower_replicas"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"pipeline: {name} must be >= 1")
+        if self.learner_gpus < 0 or self.learner_cpus < 0 or self.learner_threads < 0:
+            raise ValueError("pipeline: learner_gpus, learner_cpus, learner_threads must be >= 0")
+        if not self.shard_timeout_s > 0 or self.shard_retries < 0:
+            raise ValueError("pipeline: shard_timeout_s must be > 0 and shard_retries >= 0")
+        if not re.fullmatch(r"[A-Za-z0-9_.-]*", self.model_name):
+            raise ValueError(f"pipeline: model_name {self.model_name!r} has odd characters")
+
+
+@dataclass(frozen=True)
 class ITSRunConfig:
     """A whole DL-DRL training: both layers under the ITS schedule."""
 
@@ -304,6 +356,7 @@ class ITSRunConfig:
     #: Optional lower-layer checkpoint (from ``dldrl pretrain``) whose weights the
     #: lower model starts from; set ``its.pretrain_epochs = 0`` to skip pretraining.
     lower_init: str = ""
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
     def __post_init__(self) -> None:
         if self.upper_model.n_uavs != self.problem.n_uavs:

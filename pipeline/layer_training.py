@@ -12,7 +12,7 @@ weights at the schedule's synchronisation points (``refresh_baseline`` and
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -179,14 +179,18 @@ def _per_step(batch_size: int, trainer: ReinforceTrainer[Any]) -> int:
 
 
 class UpperLayer:
-    """The allocation policy and its trainer; the lower model inside is frozen."""
+    """The allocation policy and its trainer; the lower model inside is frozen.
+
+    ``wrap`` turns the trained module into the one that computes training rollouts
+    (a data-parallel learner passes DistributedDataParallel) on ``rank`` of ``world``.
+    """
 
     def __init__(
         self,
         config: ITSRunConfig,
         upper: AllocationPolicy,
         lower: AttentionModel,
-        forward: nn.Module | None = None,
+        wrap: Callable[[nn.Module], nn.Module] | None = None,
         rank: int = 0,
         world: int = 1,
     ) -> None:
@@ -199,7 +203,7 @@ class UpperLayer:
             config.upper.optim,
             config.seed,
             parameters=self.policy.trainable_parameters(),
-            forward=forward,
+            forward=None if wrap is None else wrap(self.policy),
             rank=rank,
             world=world,
         )
@@ -268,7 +272,7 @@ class LowerLayer:
         config: ITSRunConfig,
         lower: AttentionModel,
         upper: AllocationPolicy,
-        forward: nn.Module | None = None,
+        wrap: Callable[[nn.Module], nn.Module] | None = None,
         rank: int = 0,
         world: int = 1,
     ) -> None:
@@ -287,7 +291,7 @@ class LowerLayer:
             ),
             config.lower.optim,
             config.seed + 1,
-            forward=forward,
+            forward=None if wrap is None else wrap(lower),
             rank=rank,
             world=world,
         )

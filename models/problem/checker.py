@@ -10,7 +10,9 @@ A solution is accepted when
 * its reported ``objective`` equals the recomputed one within ``1e-6 * max(1, |obj|)``
   and its reported ``route_lengths`` (one per route) equal the recomputed ones
   within ``1e-6 * max(1, length)``;
-* its name matches the instance's name when both are non-empty.
+* its name matches the instance's name when both are non-empty;
+* its ``route_task_ids``, when given, are its ``routes`` spelled in the instance's
+  ``task_ids`` (an instance without ``task_ids`` accepts none).
 
 The objective (to be *maximised*) is the total prize of the distinct, in-range
 tasks visited, counted even when the solution is rejected, so reports can show
@@ -196,9 +198,30 @@ def check_solution(instance: Instance, solution: Solution) -> CheckResult:
                     f"route of UAV {r}: reported length {reported:.9g} differs from the "
                     f"recomputed {actual:.9g}"
                 )
+    if solution.route_task_ids is not None:
+        errors.extend(_id_errors(instance, solution))
     return CheckResult(
         name=instance.name, objective=objective, route_lengths=lengths, errors=tuple(errors)
     )
+
+
+def _id_errors(instance: Instance, solution: Solution) -> list[str]:
+    """Where ``solution.route_task_ids`` disagrees with its routes and the instance's ids."""
+    labelled = solution.route_task_ids or ()
+    ids = instance.task_ids
+    if ids is None:
+        return ["solution has route_task_ids but the instance has no task_ids"]
+    if len(labelled) != len(solution.routes):
+        return [f"solution has {len(labelled)} route_task_ids for {len(solution.routes)} routes"]
+    errors = []
+    for r, (route, named) in enumerate(zip(solution.routes, labelled, strict=True)):
+        expected = [ids[k] if 0 <= k < len(ids) else None for k in route]
+        if list(named) != expected:
+            errors.append(
+                f"route of UAV {r}: route_task_ids {list(named)!r} do not match the task ids "
+                f"{expected!r} of its indices"
+            )
+    return errors
 
 
 def check_all(instances: Sequence[Instance], solutions: Sequence[Solution]) -> list[CheckResult]:

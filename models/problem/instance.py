@@ -7,18 +7,27 @@ may be executed at most once. The objective, to be *maximised*, is the total pri
 of the executed tasks; with the default unit prizes it is the number of executed
 tasks, eq. (1) of the paper.
 
+Tasks are addressed by 0-based index everywhere inside the project. An instance
+may carry the user's own ``task_ids`` (unique strings or unique integers, one per
+task); they are labels only: solutions keep indices in ``routes`` and echo the
+user's ids in ``route_task_ids`` (see :func:`label_routes`).
+
 These classes hold validated numpy data and nothing else; parsing lives in
 :mod:`models.problem.io` and feasibility in :mod:`models.problem.checker`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
+
+#: A user's task id: a string or an integer (never a bool).
+TaskId = str | int
 
 
 class InputError(ValueError):
@@ -36,6 +45,8 @@ class Instance:
         max_distance: D > 0, the longest route a UAV may fly (same unit as coords).
         prizes: [n_tasks] float64 non-negative prizes; all ones by default.
         name: a label used in error messages and solution files.
+        task_ids: the user's id of each task (``n_tasks`` unique strings, or unique
+            integers), or None when tasks are known by index only.
     """
 
     depot: FloatArray
@@ -44,6 +55,7 @@ class Instance:
     max_distance: float
     prizes: FloatArray = field(default_factory=lambda: np.zeros(0))
     name: str = ""
+    task_ids: tuple[TaskId, ...] | None = None
 
     def __post_init__(self) -> None:
         where = f"instance {self.name!r}" if self.name else "instance"
@@ -78,6 +90,10 @@ class Instance:
             )
         if not np.all(np.isfinite(prizes)) or np.any(prizes < 0):
             raise InputError(f"{where}: field 'prizes' must be finite and >= 0")
+        if self.task_ids is not None:
+            object.__setattr__(
+                self, "task_ids", check_task_ids(self.task_ids, tasks.shape[0], where)
+            )
         depot.setflags(write=False)
         tasks.setflags(write=False)
         prizes.setflags(write=False)
@@ -96,11 +112,60 @@ class Instance:
         # would make an unpickled instance (in a Ray worker, say) mutable.
         return (
             Instance,
-            (self.depot, self.tasks, self.n_uavs, self.max_distance, self.prizes, self.name),
+            (
+                self.depot,
+                self.tasks,
+                self.n_uavs,
+                self.max_distance,
+                self.prizes,
+                self.name,
+                self.task_ids,
+            ),
         )
 
     def with_name(self, name: str) -> Instance:
-        return Instance(self.depot, self.tasks, self.n_uavs, self.max_distance, self.prizes, name)
+        return Instance(
+            self.depot,
+            self.tasks,
+            self.n_uavs,
+            self.max_distance,
+            self.prizes,
+            name,
+            self.task_ids,
+        )
+
+
+def check_task_ids(ids: object, n_tasks: int, where: str) -> tuple[TaskId, ...]:
+    """``ids`` as a tuple of plain ``str`` or plain ``int``, one per task, all unique.
+
+    Raises:
+        InputError: naming ``where`` and the field otherwise.
+    """
+    if isinstance(ids, str | bytes) or not hasattr(ids, "__iter__"):
+        raise InputError(f"{where}: field 'task_ids' must be a list of ids, got {ids!r}")
+    out: list[TaskId] = []
+    for i, v in enumerate(ids):
+        if isinstance(v, str):
+            out.append(str(v))
+        elif isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_):
+            out.append(int(v))
+        else:
+            raise InputError(
+                f"{where}: field 'task_ids[{i}]' must be a string or an integer, got {v!r}"
+            )
+    if len(out) != n_tasks:
+        raise InputError(f"{where}: field 'task_ids' has {len(out)} ids for {n_tasks} tasks")
+    # Mixed kinds would make 7 and "7" two different tasks that print the same.
+    if len({type(v) for v in out}) > 1:
+        raise InputError(f"{where}: field 'task_ids' mixes strings and integers; use one kind")
+    seen: dict[TaskId, int] = {}
+    for i, v in enumerate(out):
+        if v in seen:
+            raise InputError(
+                f"{where}: field 'task_ids' repeats id {v!r} (tasks {seen[v]} and {i})"
+            )
+        seen[v] = i
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -113,6 +178,8 @@ class Solution:
         objective: the total prize the method claims to collect.
         route_lengths: the length of each route, as the method computed it.
         time_s: wall-clock seconds spent on this instance.
+        route_task_ids: ``routes`` spelled in the instance's ``task_ids`` (same
+            shape), or None; an echo for the user, the checker verifies it matches.
     """
 
     name: str
@@ -121,3 +188,23 @@ class Solution:
     objective: float
     route_lengths: tuple[float, ...]
     time_s: float = 0.0
+    route_task_ids: tuple[tuple[TaskId, ...], ...] | None = None
+
+
+def label_routes(instance: Instance, solution: Solution) -> Solution:
+    """``solution`` with ``route_task_ids`` set from ``instance.task_ids`` (None without).
+
+    Raises:
+        IndexError: for a route index outside ``0 .. n_tasks - 1``.
+    """
+    if instance.task_ids is None:
+        return dataclasses.replace(solution, route_task_ids=None)
+    ids = instance.task_ids
+    n = len(ids)
+    labelled = []
+    for route in solution.routes:
+        for k in route:
+            if not 0 <= k < n:
+                raise IndexError(f"task index {k} out of range for {n} tasks")
+        labelled.append(tuple(ids[k] for k in route))
+    return dataclasses.replace(solution, route_task_ids=tuple(labelled))

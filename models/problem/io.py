@@ -3,15 +3,24 @@
 Instance object::
 
     {"name": str (optional), "depot": [x, y], "tasks": [[x, y], ...],
-     "n_uavs": int, "max_distance": float, "prizes": [float, ...] (optional, default all 1)}
+     "n_uavs": int, "max_distance": float, "prizes": [float, ...] (optional, default all 1),
+     "task_ids": [id, ...] (optional)}
 
 Solution object::
 
     {"name": str, "method": str, "routes": [[task index, ...] x n_uavs],
-     "objective": number, "route_lengths": [float x n_uavs], "time_s": float (optional)}
+     "objective": number, "route_lengths": [float x n_uavs], "time_s": float (optional),
+     "route_task_ids": [[id, ...] x n_uavs] (optional)}
 
 Route indices are 0-based into ``tasks`` in visiting order; the depot is implicit at
 both ends and an empty list is a UAV that stays home.
+
+**Task ids.** ``task_ids`` gives each task the user's own id: one per task, all
+strings or all integers, unique. ``routes`` stay 0-based indices whatever the
+instance says (every tool and the checker read them); ``dldrl solve`` adds
+``route_task_ids``, the same routes spelled in the instance's ids, when the instance
+has ``task_ids``. The checker rejects a ``route_task_ids`` that disagrees with
+``routes``. Files without these fields read and write exactly as before.
 
 A file holds one object, a JSON list of objects, or, for a ``.jsonl`` path, JSON
 Lines (one object per line, blank lines ignored). Writing uses JSON Lines for
@@ -39,13 +48,21 @@ from typing import Any
 
 import numpy as np
 
-from models.problem.instance import InputError, Instance, Solution
+from models.problem.instance import InputError, Instance, Solution, check_task_ids
 
 PathLike = str | os.PathLike[str]
 
-INSTANCE_KEYS = ("name", "depot", "tasks", "n_uavs", "max_distance", "prizes")
+INSTANCE_KEYS = ("name", "depot", "tasks", "n_uavs", "max_distance", "prizes", "task_ids")
 INSTANCE_REQUIRED = ("depot", "tasks", "n_uavs", "max_distance")
-SOLUTION_KEYS = ("name", "method", "routes", "objective", "route_lengths", "time_s")
+SOLUTION_KEYS = (
+    "name",
+    "method",
+    "routes",
+    "objective",
+    "route_lengths",
+    "time_s",
+    "route_task_ids",
+)
 SOLUTION_REQUIRED = ("name", "method", "routes", "objective", "route_lengths")
 
 _SHOW_LIMIT = 60
@@ -108,6 +125,13 @@ def _string(value: Any, where: str, field: str) -> str:
     return value
 
 
+def _task_id(value: Any, where: str, field: str) -> str | int:
+    # bool is an int subclass; `true` as an id is almost surely a column mix-up.
+    if isinstance(value, str) or (isinstance(value, int) and not isinstance(value, bool)):
+        return value
+    raise InputError(f"{where}: field '{field}' must be a string or an integer, got {_show(value)}")
+
+
 def _check_keys(
     d: Mapping[str, Any], where: str, allowed: Sequence[str], required: Sequence[str]
 ) -> None:
@@ -130,8 +154,11 @@ def _check_keys(
 
 
 def instance_to_dict(instance: Instance) -> dict[str, Any]:
-    """The JSON object of ``instance`` (floats are written exactly by ``json``)."""
-    return {
+    """The JSON object of ``instance`` (floats are written exactly by ``json``).
+
+    ``task_ids`` is written only when the instance has them.
+    """
+    d: dict[str, Any] = {
         "name": instance.name,
         "depot": [float(v) for v in instance.depot],
         "tasks": [[float(x), float(y)] for x, y in instance.tasks],
@@ -139,6 +166,9 @@ def instance_to_dict(instance: Instance) -> dict[str, Any]:
         "max_distance": float(instance.max_distance),
         "prizes": [float(p) for p in instance.prizes],
     }
+    if instance.task_ids is not None:
+        d["task_ids"] = list(instance.task_ids)
+    return d
 
 
 def instance_from_dict(d: Any, where: str, default_name: str = "") -> Instance:
@@ -180,6 +210,16 @@ def instance_from_dict(d: Any, where: str, default_name: str = "") -> Instance:
             )
     else:
         prizes = [1.0] * len(tasks)
+    task_ids = None
+    if "task_ids" in d:
+        raw_ids = d["task_ids"]
+        if not isinstance(raw_ids, list):
+            raise InputError(
+                f"{where}: field 'task_ids' must be a list of strings or integers, "
+                f"got {_show(raw_ids)}"
+            )
+        ids = [_task_id(v, where, f"task_ids[{i}]") for i, v in enumerate(raw_ids)]
+        task_ids = check_task_ids(ids, len(tasks), where)  # count, one kind, unique
     try:
         return Instance(
             depot=np.asarray(depot, dtype=np.float64),
@@ -188,14 +228,18 @@ def instance_from_dict(d: Any, where: str, default_name: str = "") -> Instance:
             max_distance=max_distance,
             prizes=np.asarray(prizes, dtype=np.float64),
             name=name or default_name,
+            task_ids=task_ids,
         )
     except InputError as exc:  # a check Instance makes that this parser missed
         raise InputError(f"{where}: {exc}") from exc
 
 
 def solution_to_dict(solution: Solution) -> dict[str, Any]:
-    """The JSON object of ``solution``; numpy scalars become plain ints and floats."""
-    return {
+    """The JSON object of ``solution``; numpy scalars become plain ints and floats.
+
+    ``route_task_ids`` is written only when the solution has them.
+    """
+    d: dict[str, Any] = {
         "name": solution.name,
         "method": solution.method,
         "routes": [[int(t) for t in route] for route in solution.routes],
@@ -203,6 +247,9 @@ def solution_to_dict(solution: Solution) -> dict[str, Any]:
         "route_lengths": [float(x) for x in solution.route_lengths],
         "time_s": float(solution.time_s),
     }
+    if solution.route_task_ids is not None:
+        d["route_task_ids"] = [list(route) for route in solution.route_task_ids]
+    return d
 
 
 def solution_from_dict(d: Any, where: str) -> Solution:
@@ -240,6 +287,18 @@ def solution_from_dict(d: Any, where: str) -> Solution:
     time_s = _finite_number(d["time_s"], where, "time_s") if "time_s" in d else 0.0
     if time_s < 0:
         raise InputError(f"{where}: field 'time_s' must be >= 0, got {time_s}")
+    route_task_ids = None
+    if "route_task_ids" in d:
+        raw = d["route_task_ids"]
+        if not isinstance(raw, list) or not all(isinstance(r, list) for r in raw):
+            raise InputError(
+                f"{where}: field 'route_task_ids' must be a list of lists of task ids, "
+                f"got {_show(raw)}"
+            )
+        route_task_ids = tuple(
+            tuple(_task_id(t, where, f"route_task_ids[{r}][{p}]") for p, t in enumerate(route))
+            for r, route in enumerate(raw)
+        )
     return Solution(
         name=name,
         method=method,
@@ -247,6 +306,7 @@ def solution_from_dict(d: Any, where: str) -> Solution:
         objective=objective,
         route_lengths=tuple(lengths),
         time_s=time_s,
+        route_task_ids=route_task_ids,
     )
 
 

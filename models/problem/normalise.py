@@ -29,7 +29,7 @@ def normalise(instance: Instance) -> tuple[Instance, float]:
 
     Returns:
         (normalised, s): ``normalised`` has depot [2] and tasks [n_tasks, 2] in
-        [0, 1]^2 with ``max_distance * s``; prizes, ``n_uavs`` and name are unchanged.
+        [0, 1]^2 with ``max_distance * s``; prizes, ``n_uavs``, name and task ids are unchanged.
 
     Raises:
         InputError: if the extent is so small that ``s`` overflows.
@@ -52,6 +52,7 @@ def normalise(instance: Instance) -> tuple[Instance, float]:
         max_distance=max_distance,
         prizes=instance.prizes,
         name=instance.name,
+        task_ids=instance.task_ids,
     )
     return normalised, s
 

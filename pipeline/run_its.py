@@ -1,0 +1,189 @@
+"""Train DL-DRL under ITS on a Ray cluster: ``ray job submit -- python pipeline/run_its.py``.
+
+    python pipeline/run_its.py --config configs/its_u4_n20_tiny.toml \
+        [--store /abs/store] [--tracking-uri sqlite:////abs/mlflow.db] [--resume RUN]
+
+Flags override the config's ``[pipeline]`` section, which overrides the environment
+(``DLDRL_STORE``, ``MLFLOW_TRACKING_URI``); the defaults are ``$DLDRL_HOME/store``
+and the project's MLflow store (``~/.dldrl``). Both must be absolute: a Ray job runs
+in a temporary copy of the working directory. The script joins the running
+cluster (``ray.init(address="auto")``) or, when there is none, starts an embedded
+local Ray on 127.0.0.1; then it creates the ITS coordinator actor and waits for
+it, printing a line every 30 s. ``--resume RUN`` continues run RUN from its
+progress record in the store (the config comes from the record; ``--config`` may
+only raise ``its.epochs``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import os
+import sys
+import time
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: make the project importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from models.problem.instance import InputError
+from pipeline.config import ConfigError, ITSRunConfig, flatten, from_dict, load_config
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="run_its.py", description=__doc__.split("\n")[0])
+    p.add_argument("--config", type=Path, help="TOML config (configs/its_*.toml)")
+    p.add_argument("--store", help="shard store: absolute path or filesystem URI")
+    p.add_argument("--tracking-uri", help="MLflow store, sqlite:////abs/path.db")
+    p.add_argument("--resume", metavar="RUN", help="continue run RUN from the store")
+    p.add_argument("--run-id", help="name of a new run (default: config name + time)")
+    p.add_argument("--max-steps", type=int, help="stop after this many steps (resume later)")
+    p.add_argument("--address", default="auto", help="Ray address (default: auto)")
+    return p.parse_args(argv)
+
+
+def resolve_store(flag: str | None, config: ITSRunConfig) -> str:
+    store = flag or config.pipeline.store or os.environ.get("DLDRL_STORE", "")
+    if not store:
+        home = Path(os.environ.get("DLDRL_HOME", "~/.dldrl")).expanduser().resolve()
+        store = str(home / "store")
+    if "://" not in store and not os.path.isabs(store):
+        raise InputError(
+            f"store {store!r} must be an absolute path or a URI: a Ray job runs in a "
+            "temporary copy of the working directory"
+        )
+    if "://" in store and not store.startswith("file://"):
+        # Checkpoints are written with torch.save to a path; remote stores hold shards only.
+        raise InputError(f"store {store!r}: checkpoints need a local or shared filesystem path")
+    return store.removeprefix("file://")
+
+
+def resolve_tracking(flag: str | None, config: ITSRunConfig) -> str:
+    from pipeline.tracking import check_tracking_uri, default_tracking_uri
+
+    uri = flag or config.pipeline.tracking_uri
+    return check_tracking_uri(uri) if uri else default_tracking_uri()
+
+
+def load_run(args: argparse.Namespace, store_flag: str | None) -> tuple[ITSRunConfig, str, str]:
+    """The config, store and run id of a new or resumed run."""
+    from storage.progress import list_runs, load_progress
+
+    if args.resume:
+        given = load_config(args.config, ITSRunConfig) if args.config is not None else None
+        probe = given or ITSRunConfig()
+        store = resolve_store(store_flag, probe)
+        found = load_progress(store, args.resume)
+        if found is None:
+            runs = ", ".join(list_runs(store)) or "none"
+            raise InputError(f"--resume {args.resume}: no such run in {store} (runs: {runs})")
+        stored = from_dict(ITSRunConfig, found.config, "progress.config")
+        if given is not None and given != stored:
+            grown = dataclasses.replace(
+                stored, its=dataclasses.replace(stored.its, epochs=given.its.epochs)
+            )
+            if grown != given or given.its.epochs < stored.its.epochs:
+                a, b = flatten(given), flatten(stored)
+                diff = sorted(k for k in a if a[k] != b.get(k))
+                raise ConfigError(
+                    f"--resume {args.resume}: the config differs from the run's in {diff}; "
+                    "only its.epochs may change, and only upwards"
+                )
+            stored = given
+        return stored, store, args.resume
+    if args.config is None:
+        raise InputError("--config is needed for a new run (or --resume RUN)")
+    config = load_config(args.config, ITSRunConfig)
+    store = resolve_store(store_flag, config)
+    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+    run_id = args.run_id or f"{args.config.stem}-{stamp}"
+    if load_progress(store, run_id) is not None:
+        raise InputError(f"run {run_id!r} already exists in {store}; use --resume {run_id}")
+    return config, store, run_id
+
+
+def connect(address: str) -> None:
+    import ray
+
+    if ray.is_initialized():
+        return
+    try:
+        ray.init(address=address, logging_level=logging.WARNING, log_to_driver=True)
+        print(f"joined the Ray cluster at {address}", flush=True)
+    except ConnectionError:
+        ray.init(
+            include_dashboard=False,
+            _node_ip_address="127.0.0.1",
+            logging_level=logging.WARNING,
+        )
+        print("no running Ray cluster: started an embedded local one", flush=True)
+
+
+def check_resources(config: ITSRunConfig) -> None:
+    """Fail fast with a message instead of actors waiting forever for resources."""
+    import ray
+
+    pc = config.pipeline
+    total = ray.cluster_resources()
+    learners = pc.upper_replicas + pc.lower_replicas
+    need_cpu = pc.rollout_workers + learners * pc.learner_cpus
+    need_gpu = learners * pc.learner_gpus
+    have_cpu, have_gpu = total.get("CPU", 0.0), total.get("GPU", 0.0)
+    autoscaling = bool(os.environ.get("DLDRL_AUTOSCALING"))
+    if not autoscaling and (need_cpu > have_cpu + 1e-9 or need_gpu > have_gpu + 1e-9):
+        raise InputError(
+            f"the config needs {need_cpu:g} CPUs and {need_gpu:g} GPUs "
+            f"({pc.rollout_workers} rollout workers, {learners} learners) but the cluster has "
+            f"{have_cpu:g} CPUs and {have_gpu:g} GPUs; lower [pipeline] rollout_workers / "
+            "learner_cpus / learner_gpus (set DLDRL_AUTOSCALING=1 on an autoscaling cluster)"
+        )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        config, store, run_id = load_run(args, args.store)
+        tracking = resolve_tracking(args.tracking_uri, config)
+        connect(args.address)
+        check_resources(config)
+    except InputError as exc:
+        print(f"run_its.py: error: {exc}", file=sys.stderr)
+        return 2
+    import ray
+
+    from pipeline.config import to_dict
+    from pipeline.coordinator import ITSCoordinator
+
+    print(f"run {run_id}: store {store}, MLflow {tracking}", flush=True)
+    coordinator = ITSCoordinator.remote(to_dict(config), store, run_id, tracking)  # type: ignore[attr-defined]
+    ref = coordinator.run.remote(args.max_steps)
+    t0 = time.perf_counter()
+    while True:
+        done, _ = ray.wait([ref], timeout=30.0)
+        if done:
+            break
+        print(f"run {run_id}: still training after {time.perf_counter() - t0:.0f} s", flush=True)
+    try:
+        summary = ray.get(ref, timeout=60)
+    except ray.exceptions.RayTaskError as exc:
+        cause = exc.cause if hasattr(exc, "cause") else exc
+        if isinstance(cause, InputError):
+            print(f"run_its.py: error: {cause}", file=sys.stderr)
+            return 2
+        raise
+    print(
+        f"run {run_id}: {summary['status']} at step {summary['cursor']}/{summary['total_steps']} "
+        f"in {summary['wall_s']:.1f} s; MLflow run {summary['tracking_run_id']}; "
+        f"model {summary['model_path']}; registered {summary['registered'][-1:]}",
+        flush=True,
+    )
+    if summary["status"] != "finished":
+        print(f"resume with: python pipeline/run_its.py --resume {run_id}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
