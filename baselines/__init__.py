@@ -11,6 +11,8 @@ and route lengths come from the checker's ``evaluate_routes``:
   and K-means + VND (``kmeans-vnd``).
 * :mod:`baselines.kmeans_am`: K-means clusters routed by the lower attention model
   (``kmeans-am``).
+* :mod:`baselines.milp`: the paper's MILP (eqs. 1-8) under HiGHS, with its proven
+  bound (``milp``; small N only).
 
-The OR-Tools and PyVRP modules import their solver lazily, at the first solve.
+The OR-Tools, PyVRP and MILP modules import their solver lazily, at the first solve.
 """

@@ -20,7 +20,7 @@ from models.problem.instance import InputError
 
 logger = logging.getLogger(__name__)
 
-COMMANDS = ["generate", "check", "solve", "pretrain", "its"]
+COMMANDS = ["generate", "check", "solve", "plot", "curves", "pretrain", "its", "evaluate"]
 
 RunFn = Callable[[argparse.Namespace], int]
 

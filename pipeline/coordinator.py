@@ -139,6 +139,10 @@ class ITSController:
             total_steps=len(self.steps),
             tracking_run_id=tracking_run_id,
         )
+        if found is not None:  # a resume may have grown the schedule (more epochs)
+            self.progress = dataclasses.replace(
+                found, total_steps=len(self.steps), config=to_dict(config), status="running"
+            )
         self.generation: _Generation | None = None
         self.workers: list[Any] = []
         self.worker_version = [-1] * config.pipeline.rollout_workers
@@ -165,10 +169,10 @@ class ITSController:
             for r in range(world)
         ]
         master = _get(actors[0].address.remote()) if world > 1 else None
-        _get([a.setup.remote(master) for a in actors])
         ckpt = (
             self.progress.upper_checkpoint if layer == "upper" else self.progress.lower_checkpoint
         )
+        _get([a.setup.remote(master, not ckpt) for a in actors])
         if ckpt:
             _get([a.restore.remote(ckpt) for a in actors])
         self.learners[layer] = actors
@@ -189,6 +193,12 @@ class ITSController:
         self.worker_version[slot] = -1
         return worker
 
+    def shutdown(self) -> None:
+        """Stop this run's learners and workers (their resources go back to the cluster)."""
+        for actor in [*(a for v in self.learners.values() for a in v), *self.workers]:
+            ray.kill(actor)
+        self.learners, self.workers = {}, []
+
     def placements(self) -> dict[str, list[dict[str, Any]]]:
         return {k: _get([a.placement.remote() for a in v]) for k, v in self.learners.items()}
 
@@ -196,8 +206,11 @@ class ITSController:
     def run(self, max_steps: int | None = None) -> RunProgress:
         """Execute steps from the cursor; ``max_steps`` stops early (tests, budgets)."""
         for layer in ("upper", "lower"):
-            self._start_learners(layer)
-        self.workers = [self._start_worker(i) for i in range(self.config.pipeline.rollout_workers)]
+            if layer not in self.learners:
+                self._start_learners(layer)
+        if not self.workers:
+            n = self.config.pipeline.rollout_workers
+            self.workers = [self._start_worker(i) for i in range(n)]
         done = 0
         while self.progress.cursor < len(self.steps):
             if max_steps is not None and done >= max_steps:
@@ -463,9 +476,12 @@ class ITSCoordinator:
                 tracker.finish(ctl)
             else:
                 tracker.pause()
+            placements = ctl.placements()
         except BaseException:
             tracker.fail()
             raise
+        finally:
+            ctl.shutdown()
         return {
             "run_id": self.run_id,
             "cursor": ctl.progress.cursor,
@@ -475,6 +491,6 @@ class ITSCoordinator:
             "registered": ctl.progress.registered,
             "model_path": tracker.model_path,
             "restarts": ctl.restarts,
-            "placements": ctl.placements(),
+            "placements": placements,
             "wall_s": ctl.progress.wall_s,
         }

@@ -1,9 +1,15 @@
-"""The README's main job until the distributed pipeline lands: pretrain the lower
-attention model for about a minute, then solve a few fresh OP20 instances with it
-and verify them with the independent checker.
+"""The README's main command (``make run``): the whole pipeline, small, on this machine.
 
-Run with ``make run`` (or ``.venv/bin/python -m pipeline.demo``). Everything goes
-under ``runs/demo/`` in the repository; a second run resumes the checkpoint.
+1. ``pipeline/run_its.py`` trains U4-N20 under ITS (``configs/its_u4_n20_tiny.toml``)
+   on a local Ray: the coordinator actor, a rollout worker writing Parquet shards,
+   one learner per layer. The shard store is ``runs/demo/store``; the MLflow run
+   and the registered model ``dldrl-u4-n20@champion`` go to the project's MLflow
+   store (``~/.dldrl/mlflow.db`` unless ``MLFLOW_TRACKING_URI`` says otherwise).
+2. Fresh test instances are solved by the registered model (greedy and sampling),
+   by K-means+VND and by OR-Tools, and every solution goes through the checker.
+3. A table of checked objectives and times per instance closes the run.
+
+A second ``make run`` resumes (or reuses) the same run instead of starting over.
 """
 
 from __future__ import annotations
@@ -11,62 +17,79 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from models.problem.checker import check_all
+from models.problem.io import load_instances, load_solutions
+from pipeline import run_its
 from pipeline.cli import main as dldrl
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "runs" / "demo"
-CONFIG = ROOT / "configs" / "pretrain_op20_tiny.toml"
+CONFIG = ROOT / "configs" / "its_u4_n20_tiny.toml"
+RUN_ID = "demo"
 
 
-def main(out: Path = OUT, config: Path = CONFIG) -> int:
-    """Run the four demo commands, writing under ``out``; 0 or the first failing status."""
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt = out / "op20-demo.pt"
-    steps = [
-        [
-            "pretrain",
-            "--config",
-            str(config),
-            "--out",
-            str(ckpt),
-            "--resume",
-            "--max-minutes",
-            "1",
-        ],
-        [
-            "generate",
-            "--tasks",
-            "20",
-            "--uavs",
-            "1",
-            "--count",
-            "5",
-            "--seed",
-            "1234",
-            "--out",
-            str(out / "op20.json"),
-        ],
-        [
-            "solve",
-            str(out / "op20.json"),
-            "--method",
-            "am",
-            "--model",
-            str(ckpt),
-            "--decode",
-            "sampling",
-            "--samples",
-            "128",
-            "--out",
-            str(out / "op20-am.json"),
-        ],
-        ["check", str(out / "op20.json"), str(out / "op20-am.json")],
+def _methods(model: str, tracking: str) -> list[tuple[str, list[str]]]:
+    reg = ["--model", model, "--tracking-uri", tracking]
+    return [
+        ("DL-DRL greedy", ["--method", "dl-drl", *reg]),
+        ("DL-DRL sampling(128)", ["--method", "dl-drl", *reg, "--decode", "sampling"]),
+        ("K-means+VND", ["--method", "kmeans-vnd"]),
+        ("OR-Tools", ["--method", "ortools"]),
     ]
-    for argv in steps:
-        print(f"$ dldrl {' '.join(argv)}", flush=True)
-        rc = dldrl(argv)
-        if rc != 0:
+
+
+def main(
+    out: Path = OUT, config: Path = CONFIG, count: int = 20, tracking_uri: str | None = None
+) -> int:
+    """Train, solve, check and tabulate under ``out``; 0 or the first failing status."""
+    from pipeline.tracking import default_tracking_uri
+
+    out = out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    tracking = tracking_uri or default_tracking_uri()
+    store = out / "store"
+    started = (store / "runs" / RUN_ID / "progress.json").exists()
+    argv = ["--store", str(store), "--tracking-uri", tracking]
+    argv += ["--resume", RUN_ID] if started else ["--config", str(config), "--run-id", RUN_ID]
+    print(f"$ python pipeline/run_its.py {' '.join(argv)}", flush=True)
+    rc = run_its.main(argv)
+    if rc != 0:
+        return rc
+    from pipeline.config import ITSRunConfig, load_config
+
+    cfg = load_config(config, ITSRunConfig)
+    p = cfg.problem
+    name = cfg.pipeline.model_name or f"dldrl-u{p.n_uavs}-n{p.n_tasks}"
+    instances = out / f"u{p.n_uavs}-n{p.n_tasks}-test.json"
+    gen = ["generate", "--tasks", str(p.n_tasks), "--uavs", str(p.n_uavs), "--count"]
+    gen += [str(count), "--seed", "1234", "--out", str(instances)]
+    print(f"$ dldrl {' '.join(gen)}", flush=True)
+    if (rc := dldrl(gen)) != 0:
+        return rc
+    rows: list[tuple[str, float, float]] = []
+    for label, method in _methods(f"models:/{name}@champion", tracking):
+        sols = out / f"solutions-{label.split()[0].lower()}-{len(rows)}.json"
+        cmd = ["solve", str(instances), *method, "--out", str(sols)]
+        print(f"$ dldrl {' '.join(cmd)}", flush=True)
+        if (rc := dldrl(cmd)) != 0:
             return rc
+        insts, solutions = load_instances(instances), load_solutions(sols)
+        checked = check_all(insts, solutions)
+        bad = [c for c in checked if not c.feasible]
+        if bad:
+            print(f"checker rejected {label}: {bad[0].errors[0]}", file=sys.stderr)
+            return 1
+        objective = sum(c.objective for c in checked) / len(checked)
+        seconds = sum(s.time_s for s in solutions) / len(solutions)
+        rows.append((label, objective, seconds))
+    best = max(r[1] for r in rows)
+    print(f"\nU{p.n_uavs}-N{p.n_tasks}, {count} instances (seed 1234), checked objectives:")
+    print("| method | objective | gap | s/instance |\n|---|---:|---:|---:|")
+    for label, objective, seconds in rows:
+        print(
+            f"| {label} | {objective:.2f} | {100 * (best - objective) / best:.2f}% "
+            f"| {seconds:.3f} |"
+        )
     return 0
 
 

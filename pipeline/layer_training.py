@@ -38,15 +38,21 @@ from storage.checkpoints import CheckpointError
 PRETRAIN, UPPER, UPPER_EVAL, LOWER_EVAL, SHUFFLE = 11, 12, 13, 14, 15
 
 
-def build_models(config: ITSRunConfig) -> tuple[AllocationPolicy, AttentionModel]:
-    """Both layers' initial weights: the same on every process for the same config."""
+def build_models(
+    config: ITSRunConfig, load_init: bool = True
+) -> tuple[AllocationPolicy, AttentionModel]:
+    """Both layers' initial weights: the same on every process for the same config.
+
+    ``load_init=False`` skips ``lower_init`` when a checkpoint is restored over the
+    weights anyway (the file may have lived in a Ray job's temporary directory).
+    """
     if config.threads:
         torch.set_num_threads(config.threads)
     require_device(config.device, "device")
     torch.manual_seed(config.seed)
     upper = AllocationPolicy(config.upper_model).to(config.device)
     lower = AttentionModel(config.lower_model).to(config.device)
-    if config.lower_init:
+    if config.lower_init and load_init:
         from pipeline.pretrain_lower import load_lower_model
 
         init = load_lower_model(config.lower_init, config.device)

@@ -68,12 +68,22 @@ def resolve_tracking(flag: str | None, config: ITSRunConfig) -> str:
     return check_tracking_uri(uri) if uri else default_tracking_uri()
 
 
+def absolute_paths(config: ITSRunConfig) -> ITSRunConfig:
+    """``lower_init`` relative to where the job starts: actors may run elsewhere."""
+    if config.lower_init and not os.path.isabs(config.lower_init):
+        path = os.path.abspath(config.lower_init)
+        if not os.path.isfile(path):
+            raise InputError(f"lower_init {config.lower_init!r}: no such file ({path})")
+        return dataclasses.replace(config, lower_init=path)
+    return config
+
+
 def load_run(args: argparse.Namespace, store_flag: str | None) -> tuple[ITSRunConfig, str, str]:
     """The config, store and run id of a new or resumed run."""
     from storage.progress import list_runs, load_progress
 
     if args.resume:
-        given = load_config(args.config, ITSRunConfig) if args.config is not None else None
+        given = absolute_paths(load_config(args.config, ITSRunConfig)) if args.config else None
         probe = given or ITSRunConfig()
         store = resolve_store(store_flag, probe)
         found = load_progress(store, args.resume)
@@ -96,13 +106,26 @@ def load_run(args: argparse.Namespace, store_flag: str | None) -> tuple[ITSRunCo
         return stored, store, args.resume
     if args.config is None:
         raise InputError("--config is needed for a new run (or --resume RUN)")
-    config = load_config(args.config, ITSRunConfig)
+    config = absolute_paths(load_config(args.config, ITSRunConfig))
     store = resolve_store(store_flag, config)
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     run_id = args.run_id or f"{args.config.stem}-{stamp}"
     if load_progress(store, run_id) is not None:
         raise InputError(f"run {run_id!r} already exists in {store}; use --resume {run_id}")
     return config, store, run_id
+
+
+def _already_finished(store: str, run_id: str, config: ITSRunConfig) -> bool:
+    """A finished run whose schedule did not grow (``--config`` may raise its.epochs)."""
+    from pipeline.its_schedule import its_schedule
+    from storage.progress import load_progress
+
+    found = load_progress(store, run_id)
+    return (
+        found is not None
+        and found.status == "finished"
+        and found.cursor >= len(list(its_schedule(config.its)))
+    )
 
 
 def connect(address: str) -> None:
@@ -147,6 +170,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config, store, run_id = load_run(args, args.store)
         tracking = resolve_tracking(args.tracking_uri, config)
+        if _already_finished(store, run_id, config):
+            print(f"run {run_id} is already finished in {store}; nothing to do", flush=True)
+            return 0
         connect(args.address)
         check_resources(config)
     except InputError as exc:

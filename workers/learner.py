@@ -70,11 +70,13 @@ class Learner:
         """This node's address and a free port: the rendezvous when this is rank 0."""
         return ray.util.get_node_ip_address(), _free_port()  # type: ignore[no-untyped-call]
 
-    def setup(self, master: tuple[str, int] | None = None) -> dict[str, Any]:
+    def setup(
+        self, master: tuple[str, int] | None = None, load_init: bool = True
+    ) -> dict[str, Any]:
         """Build the layer; with ``world > 1`` join the process group first (all
         replicas must call this concurrently) and wrap the model in DDP."""
         cfg = self.config
-        upper, lower = build_models(cfg)
+        upper, lower = build_models(cfg, load_init)
         wrap = None
         if self.world > 1:
             import torch.distributed as dist
@@ -82,6 +84,9 @@ class Learner:
 
             if master is None:
                 raise ValueError("a data-parallel learner needs the rank-0 address")
+            if master[0].startswith("127."):
+                # gloo would otherwise connect through the host name's outward IP.
+                os.environ.setdefault("GLOO_SOCKET_IFNAME", "lo")
             if not dist.is_initialized():
                 backend = "nccl" if cfg.device.startswith("cuda") else "gloo"
                 dist.init_process_group(

@@ -1,4 +1,5 @@
-"""The README's ``make run`` job (pipeline.demo) end to end, on a tiny config."""
+"""The README's ``make run`` job (pipeline.demo) end to end, on a micro ITS config:
+a local Ray, the coordinator, shards, MLflow, the registry and the checked table."""
 
 from __future__ import annotations
 
@@ -6,79 +7,108 @@ import inspect
 from pathlib import Path
 
 import pytest
+import ray
 
 from models.problem.checker import check_all
 from models.problem.io import load_instances, load_solutions
 from pipeline import demo
-from storage.checkpoints import load_checkpoint
 
-TINY = """\
+pytestmark = pytest.mark.distributed
+
+MICRO = """\
+threads = 1
 [problem]
 n_tasks = 8
-
+n_uavs = 2
+[upper_model]
+n_uavs = 2
+embed_dim = 16
+n_heads = 2
+n_layers = 1
+ff_hidden = 32
 [lower_model]
-embed_dim = 32
-n_heads = 4
-n_layers = 2
-ff_hidden = 64
-
-[optim]
-lr = 1e-3
-
-[baseline]
-kind = "exponential"
-
-[train]
-epochs = 2
-epoch_size = 128
+embed_dim = 16
+n_heads = 2
+n_layers = 1
+ff_hidden = 32
+[upper]
+epoch_size = 64
 batch_size = 32
-val_size = 64
-threads = 1
+val_size = 16
+[upper.baseline]
+eval_size = 32
+[lower]
+epoch_size = 64
+batch_size = 32
+val_size = 16
+[lower.baseline]
+eval_size = 32
+[its]
+pretrain_epochs = 1
+epochs = 2
+intensive_epochs = 1
+continuous_epochs = 1
+[pipeline]
+rollout_workers = 1
+learner_cpus = 0.25
+shard_instances = 16
 """
+
+
+@pytest.fixture
+def local_ray():
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        _node_ip_address="127.0.0.1",
+        logging_level="ERROR",
+        configure_logging=False,
+    )
+    yield
+    ray.shutdown()
 
 
 def test_make_run_defaults_are_the_repository_paths() -> None:
     params = inspect.signature(demo.main).parameters
     assert params["out"].default == demo.ROOT / "runs" / "demo"
-    assert params["config"].default == demo.ROOT / "configs" / "pretrain_op20_tiny.toml"
+    assert params["config"].default == demo.ROOT / "configs" / "its_u4_n20_tiny.toml"
     assert params["config"].default.is_file()
-    assert (demo.ROOT / "pipeline" / "demo.py").is_file()
 
 
-def test_demo_trains_solves_and_checks(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    config = tmp_path / "tiny.toml"
-    config.write_text(TINY, encoding="utf-8")
+def test_demo_trains_registers_solves_and_tabulates(
+    local_ray, tracking_uri: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = tmp_path / "micro.toml"
+    config.write_text(MICRO, encoding="utf-8")
     out = tmp_path / "demo"
-    assert demo.main(out=out, config=config) == 0
+    assert demo.main(out=out, config=config, count=4, tracking_uri=tracking_uri) == 0
     printed = capsys.readouterr().out
-    commands = [line for line in printed.splitlines() if line.startswith("$ dldrl ")]
-    assert [c.split()[2] for c in commands] == ["pretrain", "generate", "solve", "check"]
-    assert "(0 failed)" in printed
+    assert "finished at step" in printed
+    table = [line for line in printed.splitlines() if line.startswith("| ") and "%" in line]
+    assert [row.split("|")[1].strip() for row in table] == [
+        "DL-DRL greedy",
+        "DL-DRL sampling(128)",
+        "K-means+VND",
+        "OR-Tools",
+    ]
+    assert min(float(row.split("|")[3].strip("% ")) for row in table) == 0.0  # best row
+    instances = load_instances(out / "u2-n8-test.json")
+    for sols in out.glob("solutions-*.json"):
+        checked = check_all(instances, load_solutions(sols))
+        assert all(c.feasible for c in checked)
 
-    ckpt = out / "op20-demo.pt"
-    assert load_checkpoint(ckpt)["trainer"]["epoch"] == 2
-    instances = load_instances(out / "op20.json")
-    solutions = load_solutions(out / "op20-am.json")
-    assert len(instances) == 5
-    assert {i.n_tasks for i in instances} == {20}
-    assert {s.method for s in solutions} == {"am-sampling128"}
-    results = check_all(instances, solutions)
-    assert all(r.feasible for r in results), [r.errors for r in results]
-    assert sum(r.objective for r in results) > 0
-
-    # A second run resumes the finished checkpoint instead of training again.
-    before = ckpt.read_bytes()
-    assert demo.main(out=out, config=config) == 0
-    assert "epoch 0:" not in capsys.readouterr().out
-    assert ckpt.read_bytes() == before
-    again = load_solutions(out / "op20-am.json")
-    assert [s.routes for s in again] == [s.routes for s in solutions]
+    # A second run finds the finished run and does not train again.
+    progress = (out / "store" / "runs" / "demo" / "progress.json").read_bytes()
+    assert demo.main(out=out, config=config, count=4, tracking_uri=tracking_uri) == 0
+    assert "already finished" in capsys.readouterr().out
+    assert (out / "store" / "runs" / "demo" / "progress.json").read_bytes() == progress
 
 
 def test_demo_stops_at_the_first_failing_command(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, tracking_uri: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "demo"
-    assert demo.main(out=out, config=tmp_path / "missing.toml") == 2
+    missing = tmp_path / "missing.toml"
+    assert demo.main(out=out, config=missing, tracking_uri=tracking_uri) == 2
     assert "missing.toml" in capsys.readouterr().err
-    assert sorted(p.name for p in out.iterdir()) == []  # nothing generated or solved
+    assert not (out / "store").exists()

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
-from pathlib import Path
-
 import pytest
 from mlflow import MlflowClient
 
@@ -22,21 +19,6 @@ MICRO = {
     "lower": {"epoch_size": 32, "batch_size": 16, "val_size": 16, "baseline": {"eval_size": 16}},
     "its": {"pretrain_epochs": 1, "epochs": 2, "intensive_epochs": 0, "continuous_epochs": 1},
 }
-
-
-@pytest.fixture(scope="session")
-def migrated_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A fresh MLflow sqlite database costs ~8 s of migrations: do it once."""
-    db = tmp_path_factory.mktemp("mlflow") / "template.db"
-    MlflowClient(tracking_uri=f"sqlite:///{db}").search_experiments()
-    return db
-
-
-@pytest.fixture
-def tracking_uri(migrated_db: Path, tmp_path: Path) -> str:
-    db = tmp_path / "mlflow.db"
-    shutil.copy(migrated_db, db)
-    return f"sqlite:///{db}"
 
 
 def test_its_steps_are_logged_and_a_resume_continues_the_run(tracking_uri, tmp_path):

@@ -1,0 +1,32 @@
+"""Fixtures shared by the whole suite."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+# Every Ray process of the tests stays on 127.0.0.1. Ray rewrites a 127.0.0.1
+# *address to connect to* into this host's outward IP unless "clusters" are off
+# (its flag for single-machine use); set before anything imports ray.
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+
+
+@pytest.fixture(scope="session")
+def migrated_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A fresh MLflow sqlite database costs ~8 s of migrations: do it once per session."""
+    from mlflow import MlflowClient
+
+    db = tmp_path_factory.mktemp("mlflow") / "template.db"
+    MlflowClient(tracking_uri=f"sqlite:///{db}").search_experiments()
+    return db
+
+
+@pytest.fixture
+def tracking_uri(migrated_db: Path, tmp_path: Path) -> str:
+    """A private copy of the migrated database, as an absolute sqlite URI."""
+    db = tmp_path / "mlflow.db"
+    shutil.copy(migrated_db, db)
+    return f"sqlite:///{db}"
