@@ -138,6 +138,7 @@ def connect(address: str) -> None:
         print(f"joined the Ray cluster at {address}", flush=True)
     except ConnectionError:
         ray.init(
+            address="local",  # not a cluster that auto-detection half-found
             include_dashboard=False,
             _node_ip_address="127.0.0.1",
             logging_level=logging.WARNING,

@@ -58,6 +58,7 @@ shard_instances = 16
 @pytest.fixture
 def local_ray():
     ray.init(
+        address="local",  # a new instance, never one found running
         num_cpus=2,
         include_dashboard=False,
         _node_ip_address="127.0.0.1",

@@ -190,6 +190,7 @@ def test_two_fake_gpus_place_two_data_parallel_lower_replicas(tmp_path):
     """num_gpus=1 per replica on a CPU box: Ray hands each its own GPU id, and the
     replicas train in lockstep through torch.distributed (gloo)."""
     ray.init(
+        address="local",  # a new instance, never one found running
         num_cpus=2,
         num_gpus=2,
         include_dashboard=False,

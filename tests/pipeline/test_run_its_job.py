@@ -44,7 +44,8 @@ def ray_head(tmp_path_factory):
         capture_output=True,
         timeout=60,
     )
-    port, dash = _free_port(), _free_port()
+    # Own ports for everything that listens: other Ray instances may hold the defaults.
+    port, dash, agent, metrics = (_free_port() for _ in range(4))
     log = tmp_path_factory.mktemp("ray") / "head.log"
     with log.open("w") as out:
         head = subprocess.Popen(
@@ -65,6 +66,10 @@ def ray_head(tmp_path_factory):
                 "true",
                 "--num-cpus",
                 "2",
+                "--dashboard-agent-listen-port",
+                str(agent),
+                "--metrics-export-port",
+                str(metrics),
                 "--disable-usage-stats",
             ],
             env=env,
@@ -73,14 +78,15 @@ def ray_head(tmp_path_factory):
             start_new_session=True,
         )
     address = f"http://127.0.0.1:{dash}"
-    deadline = time.time() + 120
+    deadline = time.time() + 240
     while True:
+        # The job agent comes up after the dashboard: a trivial job proves both.
         probe = subprocess.run(
-            [BIN / "ray", "job", "list", "--address", address],
+            [BIN / "ray", "job", "submit", "--address", address, "--", "true"],
             env=env,
             capture_output=True,
             text=True,
-            timeout=60,
+            timeout=120,
         )
         if probe.returncode == 0:
             break

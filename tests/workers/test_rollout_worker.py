@@ -23,6 +23,7 @@ UPPER = UpperModelConfig(n_uavs=3, embed_dim=16, n_heads=2, n_layers=1, ff_hidde
 @pytest.fixture(scope="module")
 def ray_cluster():
     ray.init(
+        address="local",  # a new instance, never one found running
         num_cpus=2,
         include_dashboard=False,
         _node_ip_address="127.0.0.1",
