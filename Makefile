@@ -11,6 +11,9 @@ $(STAMP): pyproject.toml
 	# torch first and exact: the CPU wheel on disk; nothing else may choose it.
 	$(VENV)/bin/pip install --quiet torch==2.13.0
 	$(VENV)/bin/pip install --quiet -e '.[dev]'
+	# The shipped models into the project's MLflow registry (~/.dldrl), so that
+	# `dldrl solve --model models:/dldrl-u4-n80@champion` resolves right away.
+	$(VENV)/bin/dldrl register --shipped
 	touch $(STAMP)
 
 run: $(STAMP)

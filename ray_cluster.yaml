@@ -4,7 +4,10 @@
 #
 #   ray up ray_cluster.yaml
 #   ray job submit --address http://<head>:8265 --working-dir . -- \
-#       python pipeline/run_its.py --config configs/<name> --store s3://<bucket>/dldrl
+#       python pipeline/run_its.py --config configs/<name> --store /mnt/shared/dldrl
+#
+# The store must be a filesystem every node mounts (EFS, NFS): learners write
+# their checkpoints there with torch.save; shards could live on any pyarrow FS.
 #
 # Token authentication is on (Ray 2.61 default); the head generates the token.
 cluster_name: dldrl

@@ -20,7 +20,17 @@ from models.problem.instance import InputError
 
 logger = logging.getLogger(__name__)
 
-COMMANDS = ["generate", "check", "solve", "plot", "curves", "pretrain", "its", "evaluate"]
+COMMANDS = [
+    "generate",
+    "check",
+    "solve",
+    "plot",
+    "curves",
+    "pretrain",
+    "its",
+    "evaluate",
+    "register",
+]
 
 RunFn = Callable[[argparse.Namespace], int]
 

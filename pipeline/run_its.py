@@ -133,17 +133,20 @@ def connect(address: str) -> None:
 
     if ray.is_initialized():
         return
-    try:
-        ray.init(address=address, logging_level=logging.WARNING, log_to_driver=True)
-        print(f"joined the Ray cluster at {address}", flush=True)
-    except ConnectionError:
-        ray.init(
-            address="local",  # not a cluster that auto-detection half-found
-            include_dashboard=False,
-            _node_ip_address="127.0.0.1",
-            logging_level=logging.WARNING,
-        )
-        print("no running Ray cluster: started an embedded local one", flush=True)
+    if address != "local":
+        try:
+            ray.init(address=address, logging_level=logging.WARNING, log_to_driver=True)
+            print(f"joined the Ray cluster at {address}", flush=True)
+            return
+        except ConnectionError:
+            pass
+    ray.init(
+        address="local",  # not a cluster that auto-detection half-found
+        include_dashboard=False,
+        _node_ip_address="127.0.0.1",
+        logging_level=logging.WARNING,
+    )
+    print("no running Ray cluster: started an embedded local one", flush=True)
 
 
 def check_resources(config: ITSRunConfig) -> None:

@@ -1,0 +1,114 @@
+"""``dldrl register --shipped`` and solving with the shipped model by its registry URI."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from models.problem.checker import check_all
+from models.problem.io import load_instances, load_solutions
+from pipeline.cli import main as dldrl
+from pipeline.commands.register import SHIPPED, shipped_models
+
+
+def test_every_shipped_model_has_metadata_and_a_checkpoint() -> None:
+    models = shipped_models()
+    assert {m["name"] for m in models} >= {"dldrl-u4-n80"}
+    for m in models:
+        assert Path(m["path"]).is_file()
+        assert m["name"] == f"dldrl-u{m['n_uavs']}-n{m['n_tasks']}"
+        assert m["upper_instances_seen"] > 0
+        assert m["wall_s"] > 0
+        assert (SHIPPED / f"{m['name']}.curve.jsonl").is_file()
+
+
+def test_shipped_models_register_once_and_solve_by_alias(
+    tracking_uri: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    monkeypatch.setenv("DLDRL_HOME", str(tmp_path / "home"))
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking_uri)  # the "default" store here
+    assert dldrl(["register", "--shipped"]) == 0
+    assert "registered: models:/dldrl-u4-n80@champion -> version 1" in capsys.readouterr().out
+    assert dldrl(["register", "--shipped"]) == 0  # idempotent
+    assert "already registered" in capsys.readouterr().out
+
+    inst, sol = tmp_path / "u4.json", tmp_path / "sol.json"
+    assert (
+        dldrl(
+            [
+                "generate",
+                "--tasks",
+                "80",
+                "--uavs",
+                "4",
+                "--count",
+                "3",
+                "--seed",
+                "9",
+                "--out",
+                str(inst),
+            ]
+        )
+        == 0
+    )
+    assert (
+        dldrl(
+            [
+                "solve",
+                str(inst),
+                "--method",
+                "dl-drl",
+                "--model",
+                "models:/dldrl-u4-n80@champion",
+                "--out",
+                str(sol),
+            ]
+        )
+        == 0
+    )
+    checked = check_all(load_instances(inst), load_solutions(sol))
+    assert all(c.feasible for c in checked)
+    assert sum(c.objective for c in checked) / 3 > 40  # a trained model: most of 80 tasks
+
+    u6 = tmp_path / "u6.json"
+    assert (
+        dldrl(["generate", "--tasks", "80", "--uavs", "6", "--count", "1", "--seed", "1", "--out", str(u6)]) == 0
+    )
+    capsys.readouterr()
+    assert (
+        dldrl(
+            [
+                "solve",
+                str(u6),
+                "--method",
+                "dl-drl",
+                "--model",
+                "models:/dldrl-u4-n80@champion",
+                "--out",
+                str(sol),
+            ]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "n_uavs is 6" in err[0]
+    assert "models:/dldrl-u4-n80/1 (@champion) V=4" in err[0]
+
+    assert (
+        dldrl(
+            [
+                "solve",
+                str(inst),
+                "--method",
+                "dl-drl",
+                "--model",
+                "models:/dldrl-u9-n80@champion",
+                "--out",
+                str(sol),
+            ]
+        )
+        == 2
+    )
+    assert "not in the registry" in capsys.readouterr().err
