@@ -15,9 +15,11 @@ Tags on each version: ``n_uavs``, ``n_tasks`` (the training N), ``device``,
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -84,6 +86,28 @@ def pyfunc_model() -> Any:
     return DLDRLModel()
 
 
+@contextlib.contextmanager
+def _global_uris(uri: str) -> Iterator[None]:
+    """``log_model`` only knows MLflow's global URIs, which also set environment
+    variables; put them back afterwards so no later default silently points here."""
+    import mlflow
+
+    saved = {k: os.environ.get(k) for k in ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI")}
+    mlflow.set_tracking_uri(uri)
+    mlflow.set_registry_uri(uri)
+    try:
+        yield
+    finally:
+        # None puts MLflow back to "not set" (its own default), without the env var.
+        mlflow.set_tracking_uri(saved["MLFLOW_TRACKING_URI"])  # type: ignore[arg-type]
+        mlflow.set_registry_uri(saved["MLFLOW_REGISTRY_URI"])  # type: ignore[arg-type]
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
 def register_model(
     tracking_uri: str,
     run_id: str,
@@ -98,10 +122,8 @@ def register_model(
     import mlflow.pyfunc
     from mlflow import MlflowClient
 
-    mlflow.set_tracking_uri(tracking_uri)
-    mlflow.set_registry_uri(tracking_uri)
     client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
-    with mlflow.start_run(run_id=run_id):
+    with _global_uris(tracking_uri), mlflow.start_run(run_id=run_id):
         info = mlflow.pyfunc.log_model(
             name="model",
             python_model=pyfunc_model(),
@@ -143,12 +165,6 @@ def resolve_model(uri: str, tracking_uri: str | None = None) -> Path:
         return found[0]
     mv = client.get_model_version(name, version)
     dest.mkdir(parents=True, exist_ok=True)
-    import mlflow
-
-    # A version's source is a models:/ URI that MLflow resolves through the *global*
-    # registry URI, whatever tracking_uri download_artifacts is given.
-    mlflow.set_tracking_uri(turi)
-    mlflow.set_registry_uri(turi)
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     # Only the checkpoint: the model's bundled code is for mlflow.pyfunc.load_model.
     # MLflow 3 versions point at a logged model (source models:/m-<id>); the model's

@@ -20,6 +20,7 @@ cells instead of solving them again, so an interrupted grid continues where it s
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -163,8 +164,10 @@ def cell_key(column: Column, v: int, n: int, device: str, instances: InstanceSet
     if model and model.startswith("models:/"):
         from pipeline.registry import resolve_model
 
-        # Key on what the alias points at now, so a moved alias is a new cell.
-        model = str(resolve_model(model))
+        # Key on what the alias points at now, so a moved alias is a new cell; one
+        # that does not resolve fails later, in the preflight, naming its cell.
+        with contextlib.suppress(InputError):
+            model = str(resolve_model(model))
     if model and Path(model).is_file():  # a retrained checkpoint at the same path is new
         settings["model_sha256"] = hashlib.sha256(Path(model).read_bytes()).hexdigest()
     payload = {

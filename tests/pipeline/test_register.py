@@ -73,7 +73,22 @@ def test_shipped_models_register_once_and_solve_by_alias(
 
     u6 = tmp_path / "u6.json"
     assert (
-        dldrl(["generate", "--tasks", "80", "--uavs", "6", "--count", "1", "--seed", "1", "--out", str(u6)]) == 0
+        dldrl(
+            [
+                "generate",
+                "--tasks",
+                "80",
+                "--uavs",
+                "6",
+                "--count",
+                "1",
+                "--seed",
+                "1",
+                "--out",
+                str(u6),
+            ]
+        )
+        == 0
     )
     capsys.readouterr()
     assert (

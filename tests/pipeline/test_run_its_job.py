@@ -201,8 +201,9 @@ def test_ray_job_submit_trains_tracks_and_registers(ray_head, tracking_uri, tmp_
 
     import mlflow.pyfunc
 
-    mlflow.set_registry_uri(tracking_uri)
-    mlflow.set_tracking_uri(tracking_uri)
-    model = mlflow.pyfunc.load_model("models:/dldrl-u4-n20@champion")
-    out = model.predict([instance_to_dict(instances[0])])
+    from pipeline.registry import _global_uris
+
+    with _global_uris(tracking_uri):  # restored after: later tests keep their defaults
+        model = mlflow.pyfunc.load_model("models:/dldrl-u4-n20@champion")
+        out = model.predict([instance_to_dict(instances[0])])
     assert out[0]["routes"] == [[int(t) for t in r] for r in solutions[0].routes]
