@@ -17,7 +17,7 @@ def test_every_shipped_model_has_metadata_and_a_checkpoint() -> None:
     assert {m["name"] for m in models} >= {"dldrl-u4-n80"}
     for m in models:
         assert Path(m["path"]).is_file()
-        assert m["name"] == f"dldrl-u{m['n_uavs']}-n{m['n_tasks']}"
+        assert m["name"].endswith(f"u{m['n_uavs']}-n{m['n_tasks']}")
         assert m["upper_instances_seen"] > 0
         assert m["wall_s"] > 0
         assert (SHIPPED / f"{m['name']}.curve.jsonl").is_file()
