@@ -206,7 +206,11 @@ def plot_generalisation(grid: GridConfig, run: GridRun, path: Path) -> Path:
         ax.grid(alpha=0.3)
         if ax.lines:
             ax.legend(fontsize="small")
-    fig.suptitle(f"{grid.title or grid.name}: generalisation (star: the model's training N)")
+    # Two short lines: a long grid title would run off the figure's edges.
+    fig.suptitle(
+        f"{grid.title or grid.name}\ngeneralisation (star: the model's training N)",
+        fontsize=9,
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
