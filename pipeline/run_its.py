@@ -139,7 +139,7 @@ def connect(address: str) -> None:
             print(f"joined the Ray cluster at {address}", flush=True)
             return
         except ConnectionError:
-            pass
+            print(f"no Ray cluster at {address!r}", flush=True)
     ray.init(
         address="local",  # not a cluster that auto-detection half-found
         include_dashboard=False,

@@ -30,3 +30,20 @@ def tracking_uri(migrated_db: Path, tmp_path: Path) -> str:
     db = tmp_path / "mlflow.db"
     shutil.copy(migrated_db, db)
     return f"sqlite:///{db}"
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A fresh 2-CPU local Ray on 127.0.0.1 for one test module (never one found running)."""
+    import ray
+
+    ray.init(
+        address="local",
+        num_cpus=2,
+        include_dashboard=False,
+        _node_ip_address="127.0.0.1",
+        logging_level="ERROR",
+        configure_logging=False,
+    )
+    yield
+    ray.shutdown()

@@ -50,6 +50,16 @@ def shipped_models(root: Path = SHIPPED) -> list[dict[str, Any]]:
     return out
 
 
+def _aliased_version(client: Any, name: str, alias: str) -> Any:
+    """The version ``name@alias`` points at, or None when there is no such model or alias."""
+    from mlflow.exceptions import MlflowException
+
+    try:
+        return client.get_model_version_by_alias(name, alias)
+    except MlflowException:
+        return None
+
+
 def register_one(
     path: Path, name: str, alias: str, tracking_uri: str, tags: dict[str, str]
 ) -> tuple[str, bool]:
@@ -62,12 +72,9 @@ def register_one(
     upper, _, _ = load_dldrl_models(path)  # refuse anything that is not a DL-DRL model
     digest = _sha256(path)
     client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
-    try:
-        current = client.get_model_version_by_alias(name, alias)
-        if current.tags.get("sha256") == digest:
-            return str(current.version), False
-    except Exception:  # no such model or alias yet
-        pass
+    current = _aliased_version(client, name, alias)
+    if current is not None and current.tags.get("sha256") == digest:
+        return str(current.version), False
     exp = client.get_experiment_by_name("dldrl-shipped")
     exp_id = exp.experiment_id if exp else client.create_experiment("dldrl-shipped")
     run = client.create_run(exp_id, run_name=f"register-{name}")

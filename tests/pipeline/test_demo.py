@@ -7,7 +7,6 @@ import inspect
 from pathlib import Path
 
 import pytest
-import ray
 
 from models.problem.checker import check_all
 from models.problem.io import load_instances, load_solutions
@@ -53,20 +52,6 @@ rollout_workers = 1
 learner_cpus = 0.25
 shard_instances = 16
 """
-
-
-@pytest.fixture
-def local_ray():
-    ray.init(
-        address="local",  # a new instance, never one found running
-        num_cpus=2,
-        include_dashboard=False,
-        _node_ip_address="127.0.0.1",
-        logging_level="ERROR",
-        configure_logging=False,
-    )
-    yield
-    ray.shutdown()
 
 
 def test_make_run_defaults_are_the_repository_paths() -> None:

@@ -21,20 +21,6 @@ UPPER = UpperModelConfig(n_uavs=3, embed_dim=16, n_heads=2, n_layers=1, ff_hidde
 
 
 @pytest.fixture(scope="module")
-def ray_cluster():
-    ray.init(
-        address="local",  # a new instance, never one found running
-        num_cpus=2,
-        include_dashboard=False,
-        _node_ip_address="127.0.0.1",
-        logging_level="ERROR",
-        configure_logging=False,
-    )
-    yield
-    ray.shutdown()
-
-
-@pytest.fixture(scope="module")
 def upper():
     torch.manual_seed(0)
     return AllocationPolicy(UPPER).eval()
@@ -50,7 +36,7 @@ def test_instances_do_not_depend_on_the_shard_split(upper):
     assert rows_b.num_rows == 10 * 3  # V subsets per instance
 
 
-def test_two_workers_fill_a_dataset_with_exactly_the_planned_shards(ray_cluster, upper, tmp_path):
+def test_two_workers_fill_a_dataset_with_exactly_the_planned_shards(local_ray, upper, tmp_path):
     specs = plan_shards(seed=3, n_instances=24, per_shard=4, n_tasks=12)
     weights = ray.put(upper.state_dict())  # once per policy version
     workers = [
@@ -75,7 +61,7 @@ def test_two_workers_fill_a_dataset_with_exactly_the_planned_shards(ray_cluster,
         assert table.equals(rollout_shard(upper, spec))
 
 
-def test_a_killed_worker_leaves_no_duplicates_or_gaps(ray_cluster, upper, tmp_path):
+def test_a_killed_worker_leaves_no_duplicates_or_gaps(local_ray, upper, tmp_path):
     specs = plan_shards(seed=4, n_instances=20, per_shard=4, n_tasks=10)
     weights = ray.put(upper.state_dict())
     first = RolloutWorker.remote("first", dataclasses.asdict(UPPER), str(tmp_path))
@@ -96,7 +82,7 @@ def test_a_killed_worker_leaves_no_duplicates_or_gaps(ray_cluster, upper, tmp_pa
     assert manifest.total_rows == 20 * 3
 
 
-def test_a_worker_without_weights_refuses_to_write(ray_cluster, tmp_path):
+def test_a_worker_without_weights_refuses_to_write(local_ray, tmp_path):
     w = RolloutWorker.remote("empty", dataclasses.asdict(UPPER), str(tmp_path))
     spec = plan_shards(seed=1, n_instances=2, per_shard=2, n_tasks=5)[0]
     with pytest.raises(ray.exceptions.RayTaskError, match="no policy weights"):
