@@ -14,44 +14,7 @@ from pipeline import demo
 
 pytestmark = pytest.mark.distributed
 
-MICRO = """\
-threads = 1
-[problem]
-n_tasks = 8
-n_uavs = 2
-[upper_model]
-n_uavs = 2
-embed_dim = 16
-n_heads = 2
-n_layers = 1
-ff_hidden = 32
-[lower_model]
-embed_dim = 16
-n_heads = 2
-n_layers = 1
-ff_hidden = 32
-[upper]
-epoch_size = 64
-batch_size = 32
-val_size = 16
-[upper.baseline]
-eval_size = 32
-[lower]
-epoch_size = 64
-batch_size = 32
-val_size = 16
-[lower.baseline]
-eval_size = 32
-[its]
-pretrain_epochs = 1
-epochs = 2
-intensive_epochs = 1
-continuous_epochs = 1
-[pipeline]
-rollout_workers = 1
-learner_cpus = 0.25
-shard_instances = 16
-"""
+MICRO = (Path(__file__).resolve().parents[1] / "data" / "its_micro.toml").read_text()
 
 
 def test_make_run_defaults_are_the_repository_paths() -> None:
