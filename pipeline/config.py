@@ -372,3 +372,21 @@ class ITSRunConfig:
             raise ValueError("threads must be >= 0")
         if not DEVICE_PATTERN.fullmatch(self.device):
             raise ValueError(f"device must be 'cpu' or 'cuda[:k]', got {self.device!r}")
+
+
+def resumed_config(given: ITSRunConfig, stored: ITSRunConfig, where: str) -> ITSRunConfig:
+    """The config a resumed ITS run continues with: ``given`` if it equals ``stored``
+    except for a larger ``its.epochs`` (the schedule of E epochs is a prefix of the
+    schedule of more); anything else is a :class:`ConfigError` naming the keys."""
+    if given == stored:
+        return stored
+    more = dataclasses.replace(stored.its, epochs=given.its.epochs)
+    grown = dataclasses.replace(stored, its=more)
+    if grown != given or given.its.epochs < stored.its.epochs:
+        a, b = flatten(given), flatten(stored)
+        diff = sorted(k for k in a if a[k] != b.get(k))
+        raise ConfigError(
+            f"{where}: the config differs from the stored one in {diff}; only its.epochs "
+            "may change on resume, and only upwards"
+        )
+    return given

@@ -41,9 +41,9 @@ from typing import Any
 import ray
 from ray.exceptions import GetTimeoutError, RayActorError
 
-from pipeline.config import ITSRunConfig, flatten, from_dict, to_dict
+from pipeline.config import ITSRunConfig, from_dict, to_dict
 from pipeline.its_schedule import Step, its_schedule
-from pipeline.layer_training import upper_epoch_seed
+from pipeline.layer_training import solver_payload, upper_epoch_seed
 from pipeline.lower_data import ShardSpec, plan_shards
 from storage.checkpoints import save_checkpoint
 from storage.manifest import DatasetWriter, load_manifest
@@ -425,12 +425,7 @@ class ITSController:
         save_checkpoint(
             path,
             {
-                "layer": "dldrl",
-                "run_config": to_dict(self.config),
-                "upper_config": to_dict(self.config.upper_model),
-                "lower_config": to_dict(self.config.lower_model),
-                "upper": upper,
-                "lower": lower,
+                **solver_payload(self.config, upper, lower),
                 "history": self.progress.history,
                 "wall_s": self.progress.wall_s,
                 "run_id": self.run_id,
@@ -438,9 +433,6 @@ class ITSController:
             },
         )
         return path
-
-    def params(self) -> dict[str, Any]:
-        return flatten(self.config)
 
 
 def _remove(path: str) -> None:

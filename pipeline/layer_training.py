@@ -31,7 +31,7 @@ from models.training.reinforce import ReinforceTrainer
 from models.upper.allocation_model import AllocationPolicy
 from models.upper.dataset import UniformInstanceDataset
 from pipeline.baseline_factory import build_baseline
-from pipeline.config import ITSRunConfig, require_device
+from pipeline.config import ITSRunConfig, require_device, to_dict
 from storage.checkpoints import CheckpointError
 
 # Stream keys for derive_seed: each kind of data has its own stream.
@@ -63,6 +63,20 @@ def build_models(
             )
         lower.load_state_dict(init.state_dict())
     return upper, lower
+
+
+def solver_payload(
+    config: ITSRunConfig, upper: dict[str, torch.Tensor], lower: dict[str, torch.Tensor]
+) -> dict[str, Any]:
+    """The part of a checkpoint that ``dldrl solve`` (``load_dldrl_models``) reads."""
+    return {
+        "layer": "dldrl",
+        "run_config": to_dict(config),
+        "upper_config": to_dict(config.upper_model),
+        "lower_config": to_dict(config.lower_model),
+        "upper": upper,
+        "lower": lower,
+    }
 
 
 def upper_instances(config: ITSRunConfig, count: int, seed: int) -> UniformInstanceDataset:

@@ -9,7 +9,6 @@ interface; this module never imports MLflow or Ray.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import time
@@ -28,7 +27,7 @@ from models.seeding import derive_seed
 from models.training.reinforce import ReinforceTrainer
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from models.upper.dataset import UniformInstanceDataset
-from pipeline.config import ConfigError, ITSRunConfig, flatten, from_dict, to_dict
+from pipeline.config import ITSRunConfig, from_dict, resumed_config
 from pipeline.its_schedule import Step, its_schedule
 from pipeline.layer_training import (
     SHUFFLE,
@@ -38,6 +37,7 @@ from pipeline.layer_training import (
     allocate_subsets,
     batch_tensors,
     build_models,
+    solver_payload,
     upper_epoch_data,
 )
 from storage.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
@@ -185,12 +185,7 @@ class ITSRun:
     def checkpoint_payload(self) -> dict[str, Any]:
         ld = self.lower_data
         return {
-            "layer": "dldrl",
-            "run_config": to_dict(self.config),
-            "upper_config": to_dict(self.config.upper_model),
-            "lower_config": to_dict(self.config.lower_model),
-            "upper": self.upper.state_dict(),
-            "lower": self.lower.state_dict(),
+            **solver_payload(self.config, self.upper.state_dict(), self.lower.state_dict()),
             "upper_trainer": self.upper_trainer.state_dict(),
             "lower_trainer": self.lower_trainer.state_dict(),
             "cursor": self.cursor,
@@ -264,18 +259,8 @@ def run_its_local(
     curve = out.with_suffix(".curve.jsonl")
     if resume and out.exists():
         run = ITSRun.resume(out)
-        if config is not None and config != run.config:
-            grown = dataclasses.replace(
-                run.config, its=dataclasses.replace(run.config.its, epochs=config.its.epochs)
-            )
-            if grown != config or config.its.epochs < run.config.its.epochs:
-                given, kept = flatten(config), flatten(run.config)
-                diff = sorted(k for k in given if given[k] != kept.get(k))
-                raise ConfigError(
-                    f"{out}: the config differs from the checkpoint's in {diff}; only "
-                    "its.epochs may change on resume, and only upwards"
-                )
-            run.config = config
+        if config is not None:
+            run.config = resumed_config(config, run.config, str(out))
         if callbacks is None:
             curve.write_text("".join(json.dumps(row) + "\n" for row in run.history))
     else:

@@ -30,7 +30,7 @@ if __package__ in (None, ""):  # run as a script: make the project importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from models.problem.instance import InputError
-from pipeline.config import ConfigError, ITSRunConfig, flatten, from_dict, load_config
+from pipeline.config import ITSRunConfig, from_dict, load_config, resumed_config
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -91,18 +91,8 @@ def load_run(args: argparse.Namespace, store_flag: str | None) -> tuple[ITSRunCo
             runs = ", ".join(list_runs(store)) or "none"
             raise InputError(f"--resume {args.resume}: no such run in {store} (runs: {runs})")
         stored = from_dict(ITSRunConfig, found.config, "progress.config")
-        if given is not None and given != stored:
-            grown = dataclasses.replace(
-                stored, its=dataclasses.replace(stored.its, epochs=given.its.epochs)
-            )
-            if grown != given or given.its.epochs < stored.its.epochs:
-                a, b = flatten(given), flatten(stored)
-                diff = sorted(k for k in a if a[k] != b.get(k))
-                raise ConfigError(
-                    f"--resume {args.resume}: the config differs from the run's in {diff}; "
-                    "only its.epochs may change, and only upwards"
-                )
-            stored = given
+        if given is not None:
+            stored = resumed_config(given, stored, f"--resume {args.resume}")
         return stored, store, args.resume
     if args.config is None:
         raise InputError("--config is needed for a new run (or --resume RUN)")

@@ -8,8 +8,7 @@ import torch
 from matplotlib.figure import Figure
 
 from models.dldrl import solve_dldrl
-from models.problem.generate import uniform_coords
-from models.problem.instance import Instance
+from models.problem.generate import generate_instances
 from pipeline.config import ITSRunConfig
 from pipeline.its_schedule import its_schedule
 from pipeline.local_its import load_dldrl_models
@@ -34,11 +33,7 @@ def routes_of_model(model_path: str, config: ITSRunConfig, count: int = 4) -> Fi
     """The trained model's greedy routes on ``count`` fresh instances of its size."""
     upper, lower, layout = load_dldrl_models(model_path)
     p = config.problem
-    coords = uniform_coords(ROUTE_SEED, 0, count, p.n_tasks)
-    instances = [
-        Instance(c[0], c[1:], p.n_uavs, p.max_distance, name=f"u{p.n_uavs}-n{p.n_tasks}-{i}")
-        for i, c in enumerate(coords)
-    ]
+    instances = generate_instances(p.n_tasks, p.n_uavs, count, ROUTE_SEED, p.max_distance)
     gen = torch.Generator().manual_seed(0)
     solutions = solve_dldrl(upper, lower, instances, "greedy", 1, count, gen, layout)
     return route_figure(instances, solutions)

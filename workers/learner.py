@@ -17,7 +17,6 @@ import os
 import socket
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -29,7 +28,7 @@ from models.lower.subproblems import SubproblemBatch
 from pipeline.config import ITSRunConfig, from_dict, to_dict
 from pipeline.layer_training import LowerLayer, UpperLayer, build_models
 from storage.checkpoints import load_checkpoint, save_checkpoint
-from storage.manifest import DatasetReader, ShardCorruptError
+from storage.manifest import DatasetReader
 from storage.subset_store import SUBSETS, table_to_subproblems
 
 LayerName = Literal["upper", "lower"]
@@ -217,10 +216,7 @@ class Learner:
                     )
                 time.sleep(poll_s)
             waited[0] += time.perf_counter() - t0
-            try:
-                table = reader.read_shard(index)
-            except ShardCorruptError:
-                raise  # the coordinator invalidates and regenerates it
+            table = reader.read_shard(index)  # a corrupt shard raises ShardCorruptError
             subs = table_to_subproblems(table, f"{dataset_id}/shard {index}")
             rows[0] += len(subs)
             n_slots = self.config.problem.n_tasks if self.config.layout == "nslot" else None
@@ -229,6 +225,3 @@ class Learner:
 
     def pid(self) -> int:
         return os.getpid()
-
-    def exists(self, path: str) -> bool:
-        return Path(path).is_file()

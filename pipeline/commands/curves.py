@@ -15,6 +15,7 @@ hold its ITS schedule (``its.*``, as ``dldrl its`` logs them) the phases are sha
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 from pathlib import Path
 from typing import Any
@@ -58,10 +59,8 @@ def resolve_run(client: Any, run: str, experiment: str) -> Any:
     """
     from mlflow.exceptions import MlflowException
 
-    try:
+    with contextlib.suppress(MlflowException):  # not a run id: try it as a name
         return client.get_run(run)
-    except MlflowException:
-        pass
     found = client.get_experiment_by_name(experiment)
     if found is None:
         raise InputError(
