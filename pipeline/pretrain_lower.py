@@ -224,10 +224,19 @@ def run_pretraining(
 
 
 def load_lower_model(path: str | Path, device: str = "cpu") -> AttentionModel:
-    """The lower model of a (training or exported) checkpoint, in eval mode."""
+    """The lower model of a (training or exported) checkpoint, in eval mode.
+
+    A DL-DRL solver checkpoint (layer "dldrl") gives its lower layer: a lower model
+    trained inside ITS routes the subsets an upper policy makes, which is a better
+    start for another fleet size than one pretrained on uniform OP20.
+    """
     ckpt = load_checkpoint(path, device)
+    if ckpt.get("layer") == "dldrl" and "lower_config" in ckpt and "lower" in ckpt:
+        ckpt = {"layer": "lower", "model_config": ckpt["lower_config"], "model": ckpt["lower"]}
     if ckpt.get("layer") != "lower":
-        raise CheckpointError(f"{path}: not a lower-layer checkpoint (layer={ckpt.get('layer')!r})")
+        raise CheckpointError(
+            f"{path}: not a lower-layer or DL-DRL checkpoint (layer={ckpt.get('layer')!r})"
+        )
     if "model_config" not in ckpt or "model" not in ckpt:
         raise CheckpointError(f"{path}: lower-layer checkpoint without 'model_config' or 'model'")
     cfg = from_dict(LowerModelConfig, ckpt["model_config"], "checkpoint.model_config")

@@ -22,7 +22,9 @@ A grid file is TOML::
 Other method keys: ``samples`` (0: the paper's default), ``time_limit`` (seconds, a
 number or a list), ``seed``, ``ortools_gls``, ``milp_max_tasks``, ``batch_size``,
 ``uavs`` / ``tasks`` (run this method only on those V / N), ``count`` (run it on the
-first ``count`` instances only, as the paper ran Gurobi on 30 of 500).
+first ``count`` instances only, as the paper ran Gurobi on 30 of 500), ``polish``
+(true: run ``dldrl solve --polish`` on every solution; the label gets "+ polish" and
+the time includes the polish).
 
 A *column* is one method with one setting of every option; a *cell* is one column on
 one (V, N) instance set. Unknown keys, unknown methods, bad V or N and a MILP column
@@ -107,6 +109,7 @@ class MethodEntry:
     tasks: Any = None
     count: int = 0
     train_n: int = 0
+    polish: bool = False
 
     def __post_init__(self) -> None:
         names = _method_names()
@@ -169,6 +172,8 @@ class MethodEntry:
                 if len(self.time_limit) > 1 or (not explicit and limit is not None):
                     parts.append(f"{limit:g}s")
                 label = f"{base} ({', '.join(parts)})" if parts else base
+                if self.polish:
+                    label += " + polish"
                 out.append(
                     Column(
                         id=_slug(label),
@@ -186,6 +191,7 @@ class MethodEntry:
                         tasks=self.tasks,
                         count=self.count,
                         train_n=self.train_n,
+                        polish=self.polish,
                     )
                 )
         return out
@@ -210,6 +216,7 @@ class Column:
     tasks: tuple[int, ...] | None
     count: int
     train_n: int
+    polish: bool = False
 
     @property
     def classical(self) -> bool:
@@ -230,7 +237,9 @@ class Column:
 
     def settings(self, v: int, n: int, device: str) -> dict[str, Any]:
         """Everything that can change this column's results on cell (V, N)."""
-        return {
+        # "polish" only when set, so the cache keys of unpolished cells stay as they were.
+        extra: dict[str, Any] = {"polish": True} if self.polish else {}
+        return extra | {
             "method": self.method,
             "model": self.model_for(v, n),
             "decode": self.decode,

@@ -385,6 +385,19 @@ class Runner:
     def _solve(
         self, col: Column, v: int, n: int, insts: list[Instance]
     ) -> tuple[list[Solution], list[dict[str, Any]]]:
+        solutions, extras = self._solve_raw(col, v, n, insts)
+        if col.polish:
+            from baselines.polish import DEFAULT_TIME_LIMIT, polish
+
+            solutions = [
+                polish(inst, sol, DEFAULT_TIME_LIMIT)
+                for inst, sol in zip(insts, solutions, strict=True)
+            ]
+        return solutions, extras
+
+    def _solve_raw(
+        self, col: Column, v: int, n: int, insts: list[Instance]
+    ) -> tuple[list[Solution], list[dict[str, Any]]]:
         with self._bar(len(insts), f"U{v} N{n} {col.label}", "inst") as bar:
             if not col.classical:
                 solutions = solve_batch(col, v, n, insts, self.grid.device)

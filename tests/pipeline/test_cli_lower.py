@@ -346,7 +346,7 @@ def test_solve_with_a_checkpoint_of_another_layer(
     assert_input_error(
         ["solve", str(trained.instances), "--method", "am", "--model", str(other),
          "--out", str(tmp_path / "s.json")],
-        capsys, "not a lower-layer checkpoint", "'upper'",
+        capsys, "not a lower-layer or DL-DRL checkpoint", "'upper'",
     )  # fmt: skip
 
 

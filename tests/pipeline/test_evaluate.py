@@ -282,3 +282,52 @@ def test_gap_is_eq_20_against_the_best_of_the_row():
         cell("d", 20, [0.0]),
     ]
     assert gaps(cells) == {"a": 0.0, "b": 20.0, "d": 0.0}
+
+
+POLISH_GRID = """\
+uavs = [2]
+tasks = [12]
+count = 4
+
+[[methods]]
+method = "dl-drl"
+label = "DL-DRL (Greedy)"
+model = "{its}"
+
+[[methods]]
+method = "dl-drl"
+label = "DL-DRL (Greedy)"
+model = "{its}"
+polish = true
+"""
+
+
+def test_a_polish_column_improves_every_solution_of_the_unpolished_one(checkpoints, tmp_path):
+    grid = tmp_path / "grid.toml"
+    grid.write_text(POLISH_GRID.format(its=checkpoints["its"]))
+    out = tmp_path / "eval"
+    argv = ["evaluate", "--config", str(grid), "--out", str(out), "--no-mlflow", "--quiet"]
+    code, _, err = _run(argv)
+    assert code == 0, err
+    cells = {c["column"]: c for c in _read_csv(out / "cells.csv")}
+    assert set(cells) == {"dl-drl-greedy", "dl-drl-greedy-polish"}
+    assert "| U2 | DL-DRL (Greedy) + polish |" in (out / "table.md").read_text()
+    insts = generate_instances(12, 2, 4, 1234)
+    plain = load_solutions(out / "solutions" / "u2-n12-dl-drl-greedy.jsonl")
+    polished = load_solutions(out / "solutions" / "u2-n12-dl-drl-greedy-polish.jsonl")
+    assert {s.method for s in polished} == {"dl-drl+polish"}
+    before, after = check_all(insts, plain), check_all(insts, polished)
+    assert all(r.feasible for r in before + after)
+    # Polish starts from the very solution of the plain column and never loses a task;
+    # an untrained model leaves room, so at least one instance gains.
+    assert all(a.objective >= b.objective for a, b in zip(after, before, strict=True))
+    assert sum(a.objective for a in after) > sum(b.objective for b in before)
+    assert len(list((out / "cells").iterdir())) == 2  # two cache keys, not one
+
+
+def test_polish_must_be_a_boolean(tmp_path):
+    code, err = _bad_grid(
+        tmp_path, 'tasks = [10]\n[[methods]]\nmethod = "ortools"\npolish = "yes"\n'
+    )
+    assert code == 2
+    assert "methods[0] (ortools).polish: must be true or false, got 'yes'" in err

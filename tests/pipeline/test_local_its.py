@@ -141,3 +141,21 @@ def test_tiny_config_is_what_the_docs_say():
     cfg = load_config(ROOT / "configs" / "its_u4_n20_tiny.toml", ITSRunConfig)
     assert (cfg.problem.n_tasks, cfg.problem.n_uavs) == (20, 4)
     assert dataclasses.asdict(cfg.its)["variant"] == "its"
+
+
+def test_a_dldrl_checkpoint_can_seed_another_runs_lower_layer(full_micro_run, tmp_path):
+    # U6 training starts its lower layer from the U4 model's (configs/its_u6_n80_cpu.toml).
+    from pipeline.layer_training import build_models
+    from pipeline.pretrain_lower import load_lower_model
+
+    run, path = full_micro_run
+    assert load_checkpoint(path)["layer"] == "dldrl"
+    lower = load_lower_model(path)
+    for name, value in run.lower.state_dict().items():
+        torch.testing.assert_close(lower.state_dict()[name], value, rtol=0, atol=0)
+    micro_v3 = {**MICRO, "problem": {"n_tasks": 8, "n_uavs": 3}}
+    micro_v3["upper_model"] = {**MICRO["upper_model"], "n_uavs": 3}
+    cfg = dataclasses.replace(from_dict(ITSRunConfig, micro_v3), lower_init=str(path))
+    _, seeded = build_models(cfg, load_init=True)
+    for name, value in run.lower.state_dict().items():
+        torch.testing.assert_close(seeded.state_dict()[name], value, rtol=0, atol=0)
