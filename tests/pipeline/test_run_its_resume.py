@@ -13,6 +13,9 @@ from pathlib import Path
 import pytest
 from mlflow import MlflowClient
 
+from pipeline import ship_run
+from pipeline.local_its import load_dldrl_models
+
 pytestmark = pytest.mark.distributed
 
 REPO = Path(__file__).resolve().parents[2]
@@ -42,6 +45,11 @@ def test_a_stopped_run_resumes_with_the_same_mlflow_run(tmp_path: Path, tracking
     assert progress["cursor"] == 4
     assert progress["status"] == "running"
     run_id = progress["tracking_run_id"]
+    shipped = tmp_path / "shipped"
+    ship = ["--store", str(store), "--run", "r1", "--name", "m", "--config-file", "micro.toml",
+            "--out", str(shipped)]  # fmt: skip
+    assert ship_run.main(ship) == 2  # not finished: nothing shipped
+    assert not shipped.exists()
 
     again = _run("--resume", "r1", *common)
     assert again.returncode == 0, again.stderr[-2000:]
@@ -54,6 +62,21 @@ def test_a_stopped_run_resumes_with_the_same_mlflow_run(tmp_path: Path, tracking
     steps = [m.step for m in client.get_metric_history(run_id, "upper/cost")]
     assert steps == sorted(set(steps))  # every upper epoch once, none repeated
     assert len(steps) == sum(r["kind"] == "train_upper" for r in done["history"])
+
+    # The finished run ships as checkpoints/ holds it: the exported model, its
+    # metadata computed from the record, and the record's history as the curve.
+    assert ship_run.main(ship) == 0
+    assert (shipped / "m.pt").read_bytes() == (store / "runs" / "r1" / "model.pt").read_bytes()
+    meta = json.loads((shipped / "m.json").read_text())
+    uppers = [r for r in done["history"] if r["kind"] == "train_upper"]
+    assert meta["upper_epochs"] == len(uppers) == done["config"]["its"]["epochs"]
+    assert meta["upper_instances_seen"] == len(uppers) * done["config"]["upper"]["epoch_size"]
+    assert meta["final_val_greedy_objective"] == uppers[-1]["upper/val_greedy_objective"]
+    assert meta["wall_s"] == round(done["wall_s"], 1)
+    assert meta["config"]["problem"] == done["config"]["problem"]
+    curve = [json.loads(line) for line in (shipped / "m.curve.jsonl").read_text().splitlines()]
+    assert curve == done["history"]
+    assert load_dldrl_models(shipped / "m.pt")[0].n_uavs == meta["n_uavs"]
 
 
 def test_input_mistakes_are_one_line_errors(tmp_path: Path, tracking_uri: str):

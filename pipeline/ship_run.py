@@ -1,0 +1,147 @@
+"""Copy a finished ``pipeline/run_its.py`` run into ``checkpoints/`` as a shipped model.
+
+    python -m pipeline.ship_run --store /abs/store --run u6-n80-cpu \\
+        --name dldrl-u6-n80 --config-file configs/its_u6_n80_cpu.toml
+
+writes ``<out>/<name>.pt`` (the run's exported solver checkpoint), ``<name>.json``
+(config, data seen, wall time, device, final greedy validation objective: what
+``dldrl register --shipped`` and ``checkpoints/README.md`` read) and
+``<name>.curve.jsonl`` (the progress record's per-step history). Maintainers run it
+after a training run; users never need it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import platform
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from models.problem.instance import InputError
+from storage.progress import load_progress
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _relative(path: str) -> str:
+    """``path`` relative to the repository when it lies inside it (metadata stays portable)."""
+    try:
+        return str(Path(path).resolve().relative_to(REPO))
+    except ValueError:
+        return path
+
+
+def default_device() -> str:
+    if torch.cuda.is_available():
+        return f"{torch.cuda.get_device_name(0)}, torch {torch.__version__}"
+    return f"{torch.get_num_threads()}-thread {platform.machine()} CPU, torch {torch.__version__}"
+
+
+def metadata(
+    progress: dict[str, Any], name: str, config_file: str, device: str, trained_by: str
+) -> dict[str, Any]:
+    """The shipped model's metadata, computed from its run's progress record."""
+    config = dict(progress["config"])
+    if config.get("lower_init"):
+        config["lower_init"] = _relative(config["lower_init"])
+    history = progress["history"]
+    upper = [h for h in history if h["kind"] == "train_upper"]
+    lower = [h for h in history if h["kind"] in ("train_lower", "pretrain_lower")]
+    vals = [h["upper/val_greedy_objective"] for h in upper if "upper/val_greedy_objective" in h]
+    problem = config["problem"]
+    return {
+        "name": name,
+        "checkpoint": f"{name}.pt",
+        "n_uavs": problem["n_uavs"],
+        "n_tasks": problem["n_tasks"],
+        "config_file": config_file,
+        "trained_by": trained_by,
+        "device": device,
+        "date": datetime.date.today().isoformat(),
+        "its_variant": config["its"]["variant"],
+        "upper_epochs": len(upper),
+        "upper_instances_seen": len(upper) * config["upper"]["epoch_size"],
+        "lower_epochs": len(lower),
+        "lower_subsets_seen": len(lower) * config["lower"]["epoch_size"],
+        "lower_start": config.get("lower_init") or "random",
+        "wall_s": round(float(progress["wall_s"]), 1),
+        "final_val_greedy_objective": vals[-1] if vals else None,
+        "val_set": (
+            f"{config['upper']['val_size']} U{problem['n_uavs']}-N{problem['n_tasks']} "
+            f"instances, seed {config['val_seed']}"
+        ),
+        "run_id": progress["run_id"],
+        "config": config,
+    }
+
+
+def ship(
+    store: Path,
+    run: str,
+    name: str,
+    config_file: str,
+    out: Path,
+    device: str,
+    trained_by: str,
+) -> dict[str, Any]:
+    run_dir = store / "runs" / run
+    record = load_progress(str(store.resolve()), run)  # StorageError is an InputError
+    if record is None:
+        raise InputError(f"--run {run}: no progress record under {run_dir}")
+    progress = record.to_json()
+    if progress["status"] != "finished":
+        raise InputError(
+            f"--run {run}: status is {progress['status']!r} at step "
+            f"{progress['cursor']}/{progress['total_steps']}; resume it until it finishes"
+        )
+    model = run_dir / "model.pt"
+    if not model.is_file():
+        raise InputError(f"--run {run}: finished but has no exported model at {model}")
+    meta = metadata(progress, name, config_file, device, trained_by)
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(model, out / f"{name}.pt")
+    (out / f"{name}.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
+    with (out / f"{name}.curve.jsonl").open("w", encoding="utf-8") as f:
+        for row in progress["history"]:
+            f.write(json.dumps(row, sort_keys=True) + "\n")
+    return meta
+
+
+def main(argv: list[str] | None = None) -> int:
+    summary = (__doc__ or "").split("\n")[0]
+    p = argparse.ArgumentParser(prog="python -m pipeline.ship_run", description=summary)
+    p.add_argument("--store", type=Path, required=True, help="the run's store folder")
+    p.add_argument("--run", required=True, help="run id (a folder under <store>/runs)")
+    p.add_argument("--name", required=True, help="model name, e.g. dldrl-u6-n80")
+    p.add_argument("--config-file", required=True, help="config the run was started with")
+    p.add_argument("--out", type=Path, default=REPO / "checkpoints")
+    p.add_argument("--device", default=default_device(), help="what trained it, in words")
+    p.add_argument(
+        "--trained-by",
+        default="pipeline/run_its.py (embedded local Ray: coordinator, 1 rollout worker, "
+        "2 learners)",
+    )
+    args = p.parse_args(argv)
+    try:
+        meta = ship(
+            args.store, args.run, args.name, args.config_file, args.out, args.device,
+            args.trained_by,
+        )  # fmt: skip
+    except InputError as exc:
+        print(f"ship_run: error: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"shipped {args.name}: {meta['upper_epochs']} upper / {meta['lower_epochs']} lower "
+        f"epochs, {meta['wall_s']} s, val {meta['final_val_greedy_objective']} -> {args.out}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
