@@ -47,7 +47,7 @@ from pipeline.layer_training import solver_payload, upper_epoch_seed
 from pipeline.lower_data import ShardSpec, plan_shards
 from storage.checkpoints import save_checkpoint
 from storage.manifest import DatasetWriter, load_manifest
-from storage.progress import RunProgress, load_progress, run_dir, save_progress
+from storage.progress import RunProgress, load_progress, run_data_root, run_dir, save_progress
 from storage.subset_store import SUBSETS
 from workers.learner import Learner
 from workers.rollout_worker import RolloutWorker
@@ -93,6 +93,24 @@ def shard_plan(config: ITSRunConfig, step: Step) -> list[ShardSpec]:
     )
 
 
+def _check_kept_shards(writer: DatasetWriter, specs: list[ShardSpec]) -> None:
+    """Finished shards are kept on resume only if they are this plan's shards.
+
+    A shard records the instance seed and range it was rolled out on; one that
+    disagrees with the plan was written by another configuration, and training on
+    it would silently train on the wrong data.
+    """
+    for rec in writer.completed_shards():
+        spec = specs[rec.index]
+        planned = (spec.seed, (spec.start, spec.start + spec.count))
+        if (rec.seed, rec.instance_range) != planned:
+            raise PipelineError(
+                f"dataset {writer.dataset_id!r} at {writer.path}: shard {rec.index} holds "
+                f"instances {rec.instance_range} of seed {rec.seed}, but this run plans "
+                f"{planned[1]} of seed {planned[0]}; it belongs to another run or config"
+            )
+
+
 def slice_shards(n_shards: int, step: Step) -> list[int]:
     lo = n_shards * step.slice_index // step.n_slices
     hi = n_shards * (step.slice_index + 1) // step.n_slices
@@ -130,6 +148,7 @@ class ITSController:
         self.store = store
         self.run_id = run_id
         self.dir = run_dir(store, run_id)
+        self.data = run_data_root(store, run_id)  # this run's lower datasets
         self.on_step = on_step
         self.steps = list(its_schedule(config.its))
         found = load_progress(store, run_id)
@@ -186,7 +205,7 @@ class ITSController:
         worker = RolloutWorker.options(**opts).remote(  # type: ignore[attr-defined]
             f"{self.run_id}-w{slot}-r{self.restarts['rollout']}",
             to_dict(self.config.upper_model),
-            self.store,
+            self.data,
             self.config.layout,
             pc.rollout_threads,
         )
@@ -291,8 +310,9 @@ class ITSController:
         self._drain_generation()  # a previous dataset must be finished first
         specs = shard_plan(self.config, step)
         ds = dataset_id(step.epoch)
-        writer = DatasetWriter(self.store, ds, SUBSETS, len(specs), worker_id="coordinator")
+        writer = DatasetWriter(self.data, ds, SUBSETS, len(specs), worker_id="coordinator")
         missing = [] if writer.is_complete() else writer.missing_shards(verify=True)
+        _check_kept_shards(writer, specs)
         self.generation = _Generation(ds, specs, missing)
         self._pump(step.epoch)
         return {
@@ -349,7 +369,7 @@ class ITSController:
             return
         while gen.queue or gen.running:
             self._pump(self.progress.upper_version, timeout=1.0)
-        DatasetWriter(self.store, gen.dataset, SUBSETS, len(gen.specs)).finalize()
+        DatasetWriter(self.data, gen.dataset, SUBSETS, len(gen.specs)).finalize()
         self.progress = dataclasses.replace(
             self.progress, datasets=[*self.progress.datasets, gen.dataset]
         )
@@ -359,14 +379,15 @@ class ITSController:
         ds = dataset_id(step.epoch)
         specs = shard_plan(self.config, step)
         if self.generation is None or self.generation.dataset != ds:
-            m = load_manifest(self.store, ds)
+            m = load_manifest(self.data, ds)
             if m is None or not m.complete:
                 # Resumed in the middle of a phase: finish the half-written dataset.
-                writer = DatasetWriter(self.store, ds, SUBSETS, len(specs), worker_id="coordinator")
+                writer = DatasetWriter(self.data, ds, SUBSETS, len(specs), worker_id="coordinator")
+                _check_kept_shards(writer, specs)
                 self.generation = _Generation(ds, specs, writer.missing_shards(verify=True))
         lower = self.learners["lower"]
         shards = slice_shards(len(specs), step)
-        refs = [a.train_lower_shards.remote(self.store, ds, shards) for a in lower]
+        refs = [a.train_lower_shards.remote(self.data, ds, shards) for a in lower]
         while True:
             self._pump(step.epoch)
             ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0.5)

@@ -62,6 +62,21 @@ def run_dir(root: str | StoreRoot, run_id: str) -> str:
     return store.join("runs", sfs.check_name(run_id, "run id"))
 
 
+def run_data_root(root: str | StoreRoot, run_id: str) -> str:
+    """Where run ``run_id`` keeps its lower-layer datasets: ``<store>/runs/<RUN>/data``.
+
+    A URI or path (not a bare in-filesystem path), so workers in other processes
+    resolve it as they resolve the store. Datasets live inside their run: two runs
+    in one store must never see each other's shards (a dataset is reused on resume
+    when its plan matches, and another run's epoch 4 may well match).
+    """
+    store = resolve_root(root)
+    sfs.check_name(run_id, "run id")
+    if "://" not in store.uri:
+        return store.join("runs", run_id, "data")  # an absolute local path
+    return f"{store.uri.rstrip('/')}/runs/{run_id}/data"
+
+
 def save_progress(root: str | StoreRoot, progress: RunProgress) -> None:
     store = resolve_root(root)
     path = posixpath.join(run_dir(store, progress.run_id), PROGRESS_FILE)

@@ -103,13 +103,14 @@ def test_a_killed_rollout_worker_leaves_exactly_the_planned_shards(cluster_facto
     os.kill(victim, signal.SIGKILL)
     ctl._drain_generation()  # must replace the dead worker and rewrite its shard
     specs = shard_plan(cfg, step)
-    manifest = load_manifest(store, dataset_id(step.epoch))
+    assert ctl.data == f"{store}/runs/kill-worker/data"  # datasets live inside their run
+    manifest = load_manifest(ctl.data, dataset_id(step.epoch))
     assert manifest is not None
     assert manifest.complete
     assert sorted(r.index for r in manifest.shards) == list(range(len(specs)))
     ranges = sorted(tuple(r.instance_range) for r in manifest.shards)
     assert ranges == [(s.start, s.start + s.count) for s in specs]  # no gaps, no overlaps
-    reader = DatasetReader(store, dataset_id(step.epoch), SUBSETS)
+    reader = DatasetReader(ctl.data, dataset_id(step.epoch), SUBSETS)
     rows = sum(t.num_rows for _, t in reader.iter_shards())
     assert rows == cfg.upper.epoch_size * cfg.problem.n_uavs
     assert ctl.restarts["rollout"] >= 1
@@ -163,7 +164,7 @@ def test_a_run_stopped_mid_phase_resumes_to_the_same_model_without_regenerating(
     ds = dataset_id(first_slice.epoch)
     done = {
         r.index: (r.sha256, r.written_at)
-        for r in DatasetReader(store, ds, SUBSETS, allow_incomplete=True).shards
+        for r in DatasetReader(part.data, ds, SUBSETS, allow_incomplete=True).shards
     }
     assert done, "the stopped run had written shards"
     part.shutdown()  # the job dies: its actors go with it, mid-dataset
@@ -172,7 +173,9 @@ def test_a_run_stopped_mid_phase_resumes_to_the_same_model_without_regenerating(
     assert resumed.progress.cursor == stop_after
     resumed.run()
     resumed.export_model(str(tmp_path / "resumed.pt"))
-    after = {r.index: (r.sha256, r.written_at) for r in DatasetReader(store, ds, SUBSETS).shards}
+    after = {
+        r.index: (r.sha256, r.written_at) for r in DatasetReader(resumed.data, ds, SUBSETS).shards
+    }
     assert {i: after[i] for i in done} == done  # finished shards were not rewritten
     a, b = _model_state(str(tmp_path / "full.pt")), _model_state(str(tmp_path / "resumed.pt"))
     assert a.keys() == b.keys()
@@ -233,3 +236,51 @@ def test_progress_records_and_shard_specs_survive_pickling(tmp_path):
     ctl_progress = ITSController(cfg, str(tmp_path), "p").progress
     assert pickle.loads(pickle.dumps(ctl_progress)) == ctl_progress
     assert Path(tmp_path).exists()
+
+
+def test_two_runs_in_one_store_never_share_shards(cluster_factory, tmp_path):
+    # A U2 and a U3 run with the same seed plan the very same shards (instances
+    # and ranges) for their first lower dataset. Each must roll out its own: the
+    # U3 run reusing the U2 run's finished shards would train its lower layer on
+    # 2-UAV allocations.
+    cluster_factory({"num_cpus": 3})
+    store = str(tmp_path / "store")
+    u3 = dataclasses.replace(
+        micro(),
+        problem=dataclasses.replace(micro().problem, n_uavs=3),
+        upper_model=dataclasses.replace(micro().upper_model, n_uavs=3),
+    )
+    step = next(s for s in its_schedule(u3.its) if s.kind == "generate_lower_data")
+    assert shard_plan(micro(), step) == shard_plan(u3, step)
+    rows = {}
+    for run, cfg in (("u2", micro()), ("u3", u3)):
+        ctl = ITSController(cfg, store, run)
+        ctl.run(max_steps=step.index + 1)
+        ctl._drain_generation()
+        reader = DatasetReader(ctl.data, dataset_id(step.epoch), SUBSETS)
+        rows[run] = sum(t.num_rows for _, t in reader.iter_shards())
+        ctl.shutdown()
+    assert rows == {"u2": 64 * 2, "u3": 64 * 3}  # V subsets per instance, each its own
+
+
+def test_finished_shards_of_another_plan_are_refused(tmp_path):
+    from models.upper.allocation_model import AllocationPolicy
+    from pipeline.coordinator import PipelineError, _check_kept_shards
+    from pipeline.lower_data import rollout_shard
+    from storage.manifest import DatasetWriter
+
+    cfg = micro()
+    step = next(s for s in its_schedule(cfg.its) if s.kind == "generate_lower_data")
+    specs = shard_plan(cfg, step)
+    foreign = dataclasses.replace(specs[0], seed=specs[0].seed + 1)
+    table = rollout_shard(AllocationPolicy(cfg.upper_model).eval(), foreign, cfg.layout)
+    writer = DatasetWriter(str(tmp_path), dataset_id(step.epoch), SUBSETS, len(specs))
+    writer.write_shard(
+        0, table, seed=foreign.seed, instance_range=(foreign.start, foreign.start + foreign.count)
+    )
+    with pytest.raises(PipelineError, match=r"shard 0 holds instances .* belongs to another run"):
+        _check_kept_shards(writer, specs)
+    _check_kept_shards(
+        DatasetWriter(str(tmp_path / "other"), dataset_id(step.epoch), SUBSETS, len(specs)),
+        specs,
+    )  # nothing written yet: nothing to refuse
