@@ -93,7 +93,7 @@ def shard_plan(config: ITSRunConfig, step: Step) -> list[ShardSpec]:
     )
 
 
-def _check_kept_shards(writer: DatasetWriter, specs: list[ShardSpec]) -> None:
+def _check_kept_shards(writer: DatasetWriter[Any], specs: list[ShardSpec]) -> None:
     """Finished shards are kept on resume only if they are this plan's shards.
 
     A shard records the instance seed and range it was rolled out on; one that
