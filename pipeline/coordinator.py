@@ -182,6 +182,12 @@ class ITSController:
         """Create (or recreate) the replicas of ``layer`` and load its checkpoint."""
         pc = self.config.pipeline
         world = pc.upper_replicas if layer == "upper" else pc.lower_replicas
+        # A replica that is only unreachable (ActorUnavailableError: a stopped or
+        # partitioned process) still holds its CPUs and GPUs; kill it, or the new
+        # replicas wait for those resources forever.
+        for old in self.learners.pop(layer, []):
+            with contextlib.suppress(Exception):
+                ray.kill(old)
         cfg = to_dict(self.config)
         actors = [
             Learner.options(**self._learner_options()).remote(layer, cfg, r, world)  # type: ignore[attr-defined]
