@@ -68,7 +68,11 @@ def metadata(
         "upper_epochs": len(upper),
         "upper_instances_seen": len(upper) * config["upper"]["epoch_size"],
         "lower_epochs": len(lower),
-        "lower_subsets_seen": len(lower) * config["lower"]["epoch_size"],
+        # Each lower epoch records what it trained on: an intensive epoch trains on
+        # one of E_c slices of V x upper epoch_size subsets, not on epoch_size.
+        "lower_subsets_seen": int(
+            sum(h.get("lower/subsets", config["lower"]["epoch_size"]) for h in lower)
+        ),
         "lower_start": config.get("lower_init") or "random",
         "wall_s": round(float(progress["wall_s"]), 1),
         "final_val_greedy_objective": vals[-1] if vals else None,

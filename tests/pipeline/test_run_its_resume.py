@@ -71,6 +71,10 @@ def test_a_stopped_run_resumes_with_the_same_mlflow_run(tmp_path: Path, tracking
     uppers = [r for r in done["history"] if r["kind"] == "train_upper"]
     assert meta["upper_epochs"] == len(uppers) == done["config"]["its"]["epochs"]
     assert meta["upper_instances_seen"] == len(uppers) * done["config"]["upper"]["epoch_size"]
+    lowers = [r for r in done["history"] if r["kind"] in ("train_lower", "pretrain_lower")]
+    assert meta["lower_subsets_seen"] == sum(
+        r.get("lower/subsets", done["config"]["lower"]["epoch_size"]) for r in lowers
+    )
     assert meta["final_val_greedy_objective"] == uppers[-1]["upper/val_greedy_objective"]
     assert meta["wall_s"] == round(done["wall_s"], 1)
     assert meta["config"]["problem"] == done["config"]["problem"]
