@@ -14,7 +14,12 @@ from pipeline.commands.register import SHIPPED, shipped_models
 
 def test_every_shipped_model_has_metadata_and_a_checkpoint() -> None:
     models = shipped_models()
-    assert {m["name"] for m in models} >= {"dldrl-u4-n80"}
+    assert {m["name"] for m in models} >= {
+        "dldrl-u4-n80",
+        "dldrl-i-u4-n80",
+        "dldrl-u6-n80",
+        "dldrl-i-u6-n80",
+    }
     for m in models:
         assert Path(m["path"]).is_file()
         assert m["name"].endswith(f"u{m['n_uavs']}-n{m['n_tasks']}")
@@ -110,6 +115,15 @@ def test_shipped_models_register_once_and_solve_by_alias(
     assert len(err) == 1
     assert "n_uavs is 6" in err[0]
     assert "models:/dldrl-u4-n80/1 (@champion) V=4" in err[0]
+    assert "models:/dldrl-u6-n80/1 (@champion) V=6" in err[0]  # the one to use instead
+
+    # ... and the U6 model solves it.
+    argv = ["solve", str(u6), "--method", "dl-drl", "--model", "models:/dldrl-u6-n80@champion",
+            "--out", str(sol)]  # fmt: skip
+    assert dldrl(argv) == 0
+    (checked6,) = check_all(load_instances(u6), load_solutions(sol))
+    assert checked6.feasible
+    assert len(load_solutions(sol)[0].routes) == 6
 
     assert (
         dldrl(
