@@ -28,6 +28,17 @@ def test_every_shipped_model_has_metadata_and_a_checkpoint() -> None:
         assert (SHIPPED / f"{m['name']}.curve.jsonl").is_file()
 
 
+def _generate(out: Path, uavs: int, count: int, seed: int) -> int:
+    argv = ["generate", "--tasks", "80", "--uavs", str(uavs), "--count", str(count),
+            "--seed", str(seed), "--out", str(out)]  # fmt: skip
+    return dldrl(argv)
+
+
+def _solve(instances: Path, model: str, out: Path) -> int:
+    return dldrl(["solve", str(instances), "--method", "dl-drl", "--model", model,
+                  "--out", str(out)])  # fmt: skip
+
+
 def test_shipped_models_register_once_and_solve_by_alias(
     tracking_uri: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
 ) -> None:
@@ -39,78 +50,16 @@ def test_shipped_models_register_once_and_solve_by_alias(
     assert "already registered" in capsys.readouterr().out
 
     inst, sol = tmp_path / "u4.json", tmp_path / "sol.json"
-    assert (
-        dldrl(
-            [
-                "generate",
-                "--tasks",
-                "80",
-                "--uavs",
-                "4",
-                "--count",
-                "3",
-                "--seed",
-                "9",
-                "--out",
-                str(inst),
-            ]
-        )
-        == 0
-    )
-    assert (
-        dldrl(
-            [
-                "solve",
-                str(inst),
-                "--method",
-                "dl-drl",
-                "--model",
-                "models:/dldrl-u4-n80@champion",
-                "--out",
-                str(sol),
-            ]
-        )
-        == 0
-    )
+    assert _generate(inst, uavs=4, count=3, seed=9) == 0
+    assert _solve(inst, "models:/dldrl-u4-n80@champion", sol) == 0
     checked = check_all(load_instances(inst), load_solutions(sol))
     assert all(c.feasible for c in checked)
     assert sum(c.objective for c in checked) / 3 > 40  # a trained model: most of 80 tasks
 
     u6 = tmp_path / "u6.json"
-    assert (
-        dldrl(
-            [
-                "generate",
-                "--tasks",
-                "80",
-                "--uavs",
-                "6",
-                "--count",
-                "1",
-                "--seed",
-                "1",
-                "--out",
-                str(u6),
-            ]
-        )
-        == 0
-    )
+    assert _generate(u6, uavs=6, count=1, seed=1) == 0
     capsys.readouterr()
-    assert (
-        dldrl(
-            [
-                "solve",
-                str(u6),
-                "--method",
-                "dl-drl",
-                "--model",
-                "models:/dldrl-u4-n80@champion",
-                "--out",
-                str(sol),
-            ]
-        )
-        == 2
-    )
+    assert _solve(u6, "models:/dldrl-u4-n80@champion", sol) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert "n_uavs is 6" in err[0]
@@ -118,26 +67,10 @@ def test_shipped_models_register_once_and_solve_by_alias(
     assert "models:/dldrl-u6-n80/1 (@champion) V=6" in err[0]  # the one to use instead
 
     # ... and the U6 model solves it.
-    argv = ["solve", str(u6), "--method", "dl-drl", "--model", "models:/dldrl-u6-n80@champion",
-            "--out", str(sol)]  # fmt: skip
-    assert dldrl(argv) == 0
+    assert _solve(u6, "models:/dldrl-u6-n80@champion", sol) == 0
     (checked6,) = check_all(load_instances(u6), load_solutions(sol))
     assert checked6.feasible
     assert len(load_solutions(sol)[0].routes) == 6
 
-    assert (
-        dldrl(
-            [
-                "solve",
-                str(inst),
-                "--method",
-                "dl-drl",
-                "--model",
-                "models:/dldrl-u9-n80@champion",
-                "--out",
-                str(sol),
-            ]
-        )
-        == 2
-    )
+    assert _solve(inst, "models:/dldrl-u9-n80@champion", sol) == 2
     assert "not in the registry" in capsys.readouterr().err
