@@ -11,14 +11,13 @@ route figure (like Fig. 3) as artifacts.
 from __future__ import annotations
 
 import logging
-import posixpath
 import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from pipeline.config import ITSRunConfig, flatten
 from pipeline.its_schedule import Step
-from storage.progress import load_progress, run_dir
+from storage.progress import load_progress, run_model_path
 
 if TYPE_CHECKING:
     from pipeline.coordinator import ITSController
@@ -35,7 +34,7 @@ class RunTracker:
     def __init__(self, tracking_uri: str, config: ITSRunConfig, store: str, run_id: str) -> None:
         self.config, self.store, self.its_run_id = config, store, run_id
         self.tracking_uri = tracking_uri
-        self.model_path = posixpath.join(run_dir(store, run_id), "model.pt")
+        self.model_path = run_model_path(store, run_id)
         self.ctl: ITSController | None = None
         self.callbacks: Any = None
         self.run_id = ""

@@ -24,7 +24,7 @@ from typing import Any
 import torch
 
 from models.problem.instance import InputError
-from storage.progress import load_progress
+from storage.progress import load_progress, run_dir, run_model_path
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -94,17 +94,17 @@ def ship(
     device: str,
     trained_by: str,
 ) -> dict[str, Any]:
-    run_dir = store / "runs" / run
-    record = load_progress(str(store.resolve()), run)  # StorageError is an InputError
+    root = str(store.resolve())
+    record = load_progress(root, run)  # StorageError is an InputError
     if record is None:
-        raise InputError(f"--run {run}: no progress record under {run_dir}")
+        raise InputError(f"--run {run}: no progress record under {run_dir(root, run)}")
     progress = record.to_json()
     if progress["status"] != "finished":
         raise InputError(
             f"--run {run}: status is {progress['status']!r} at step "
             f"{progress['cursor']}/{progress['total_steps']}; resume it until it finishes"
         )
-    model = run_dir / "model.pt"
+    model = Path(run_model_path(root, run))
     if not model.is_file():
         raise InputError(f"--run {run}: finished but has no exported model at {model}")
     meta = metadata(progress, name, config_file, device, trained_by)

@@ -62,6 +62,11 @@ def run_dir(root: str | StoreRoot, run_id: str) -> str:
     return store.join("runs", sfs.check_name(run_id, "run id"))
 
 
+def run_model_path(root: str | StoreRoot, run_id: str) -> str:
+    """Where a finished run exports its solver checkpoint (``dldrl solve --model``)."""
+    return posixpath.join(run_dir(root, run_id), "model.pt")
+
+
 def run_data_root(root: str | StoreRoot, run_id: str) -> str:
     """Where run ``run_id`` keeps its lower-layer datasets: ``<store>/runs/<RUN>/data``.
 
