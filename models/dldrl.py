@@ -9,6 +9,7 @@ one greedy), routes all B*K*V subsets at once and keeps the best per instance.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -19,13 +20,17 @@ import torch
 from torch import Tensor, nn
 
 from models.adapter import route_allocation
+from models.augment import N_SYMMETRIES, augment_coords, permute_tasks, task_orders
 from models.lower.attention_model import AttentionModel, routes_from_actions
 from models.lower.subproblems import Layout
+from models.precision import inference_autocast, resolve_precision
 from models.problem.batching import decode_plan, same_size_chunks
-from models.problem.checker import evaluate_routes
+from models.problem.checker import evaluate_routes, length_limit
 from models.problem.instance import InputError, Instance, Solution
 from models.problem.normalise import normalise
 from models.upper.allocation_model import AllocationPolicy
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -143,6 +148,71 @@ def _normalised_batch(instances: Sequence[Instance]) -> InstanceBatch:
     )
 
 
+def _augmented(batch: InstanceBatch, copies: int, order: Tensor | None) -> InstanceBatch:
+    """``copies`` copies of each instance (instance-major), see :mod:`models.augment`."""
+    if copies == 1:
+        return batch
+    prizes = batch.prizes.repeat_interleave(copies, 0)
+    return InstanceBatch(
+        augment_coords(batch.coords, copies, order),
+        prizes if order is None else permute_tasks(prizes, order),
+        batch.max_length.repeat_interleave(copies, 0),
+    )
+
+
+@dataclass(frozen=True)
+class _Routed:
+    """Routes of R allocation rows, of which only the distinct ones were decoded.
+
+    reward: [R] per allocation row; unique: [R] the decoded row holding row r's
+    routes; actions, task_ids: [U*V, T] and [U*V, W] of the decoded rows (CPU).
+    """
+
+    reward: Tensor
+    unique: Tensor
+    actions: Tensor
+    task_ids: Tensor
+
+
+def _route_rows(
+    lower: AttentionModel,
+    batch: InstanceBatch,
+    copy_of_row: Tensor,
+    uav: Tensor,
+    n_uavs: int,
+    layout: Layout,
+    dedupe: bool,
+) -> _Routed:
+    """Route allocation rows ``uav`` [R, N] of instances ``batch[copy_of_row]``.
+
+    Identical rows of the same instance give identical greedy routes (the lower model
+    decodes each subset on its own), so with ``dedupe`` each distinct row is routed
+    once. The results do not depend on ``dedupe``.
+    """
+    r = uav.shape[0]
+    rows = torch.arange(r, device=uav.device)
+    if dedupe and r > 1:
+        key = torch.cat([copy_of_row[:, None], uav], dim=1)
+        distinct, inverse = torch.unique(key, dim=0, return_inverse=True)
+        if distinct.shape[0] < r:
+            copy_of_row, uav, rows = distinct[:, 0], distinct[:, 1:], inverse
+    routing = route_allocation(
+        lower,
+        batch.coords[copy_of_row],
+        batch.prizes[copy_of_row],
+        batch.max_length[copy_of_row],
+        uav,
+        n_uavs,
+        layout,
+    )
+    return _Routed(
+        reward=routing.reward[rows].cpu(),
+        unique=rows.cpu(),
+        actions=routing.actions.cpu(),
+        task_ids=routing.subproblems.task_ids.cpu(),
+    )
+
+
 def solve_dldrl(
     upper: AllocationPolicy,
     lower: AttentionModel,
@@ -153,11 +223,27 @@ def solve_dldrl(
     generator: torch.Generator | None = None,
     layout: Layout = "compact",
     method: str = "dl-drl",
+    augment: int = 1,
+    precision: str = "auto",
+    dedupe: bool = True,
 ) -> list[Solution]:
     """Allocate with the upper policy (greedy, or best of K samples), route greedily.
 
-    The best of the K complete solutions is kept per instance; the time of a batch
-    is shared equally by its instances.
+    Args:
+        augment: copies of each instance decoded together (:mod:`models.augment`):
+            copy k is symmetry ``k % 8`` of the unit square, and copies ``k >= 8``
+            also get a random task order from ``generator``. With sampling every copy
+            gets K samples, so the best of ``augment * K`` is kept. 1 (default): the
+            instance alone. The batch of instances shrinks by ``augment``.
+        precision: ``auto`` (bf16 autocast where the hardware supports it, see
+            :mod:`models.precision`), ``fp32`` or ``bf16``. Lengths and the
+            feasibility mask are float64 in every precision.
+        dedupe: route each distinct allocation of an instance once (same result).
+
+    The candidates of an instance are ranked by the lower layer's reward; the first
+    whose routes are within D on the *original* instance is kept (copy 0 is the
+    untouched instance, so one always is, up to the checker's own tolerance). The
+    time of a batch is shared equally by its instances.
     """
     v = upper.n_uavs
     for inst in instances:
@@ -166,46 +252,80 @@ def solve_dldrl(
                 f"instance {inst.name!r}: n_uavs is {inst.n_uavs} but the model allocates to "
                 f"{v} UAVs; use a model trained for V={inst.n_uavs}"
             )
+    if isinstance(augment, bool) or not isinstance(augment, int) or augment < 1:
+        raise ValueError(f"augment must be an integer >= 1, got {augment!r}")
     k, per_batch = decode_plan(decode, samples, batch_size)
+    per_batch = max(1, per_batch // augment)
     upper.eval()
     lower.eval()
     device = next(upper.parameters()).device
+    prec = resolve_precision(precision, device)
     out: list[Solution | None] = [None] * len(instances)
     name = method if k == 1 else f"{method}-sampling{k}"
+    if augment > 1:
+        name = f"{name}-aug{augment}"
+    a = augment
     for chunk in same_size_chunks(instances, per_batch):
         t0 = time.perf_counter()
         batch = _normalised_batch([instances[i] for i in chunk]).to(device)
         b, n = batch.size, batch.coords.shape[1] - 1
-        with torch.no_grad():
-            alloc = upper(batch.coords, "sample" if k > 1 else "greedy", k, generator)
-            rep = batch.repeat(k) if k > 1 else batch
-            routing = route_allocation(
+        order = task_orders(b, a, n, generator) if a > N_SYMMETRIES else None
+        aug = _augmented(batch, a, None if order is None else order.to(device))
+        with torch.no_grad(), inference_autocast(prec, device):
+            alloc = upper(aug.coords, "sample" if k > 1 else "greedy", k, generator)
+            routed = _route_rows(
                 lower,
-                rep.coords,
-                rep.prizes,
-                rep.max_length,
-                alloc.uav.view(b * k, n),
+                aug,
+                torch.arange(b * a, device=device).repeat_interleave(k),
+                alloc.uav.reshape(b * a * k, n),
                 v,
                 layout,
+                dedupe,
             )
-        best = routing.reward.view(b, k).argmax(dim=1).cpu()  # [B]
-        rows = (torch.arange(b) * k + best)[:, None] * v + torch.arange(v)[None, :]
-        rows = rows.reshape(-1)
-        rows = rows.to(routing.actions.device)
-        routes = routes_from_actions(routing.actions[rows], routing.subproblems.task_ids[rows])
+        # Candidates of each instance, best reward first (ties: lowest copy, sample).
+        ranked = torch.sort(routed.reward.view(b, a * k), dim=1, descending=True, stable=True)
+        found = [
+            _first_feasible(instances[i], routed, j, ranked.indices[j].tolist(), a * k, k, order)
+            for j, i in enumerate(chunk)
+        ]
         per_instance = (time.perf_counter() - t0) / len(chunk)
-        for j, i in enumerate(chunk):
-            inst_routes = routes[j * v : (j + 1) * v]
-            objective, lengths = evaluate_routes(instances[i], inst_routes)
-            out[i] = Solution(
-                instances[i].name,
-                name,
-                tuple(tuple(r) for r in inst_routes),
-                objective,
-                lengths,
-                per_instance,
-            )
+        for (routes, objective, lengths), i in zip(found, chunk, strict=True):
+            out[i] = Solution(instances[i].name, name, routes, objective, lengths, per_instance)
     return [s for s in out if s is not None]
+
+
+def _first_feasible(
+    instance: Instance,
+    routed: _Routed,
+    j: int,
+    candidates: list[int],
+    per_instance: int,
+    samples: int,
+    order: Tensor | None,
+) -> tuple[tuple[tuple[int, ...], ...], float, tuple[float, ...]]:
+    """(routes, objective, lengths) of the first candidate of instance ``j`` of the
+    chunk within D on ``instance`` (original coordinates).
+
+    A transformed copy can make a route a hair longer in original coordinates than
+    the decoder measured; such a candidate is skipped. If none fits (it cannot for
+    copy 0 beyond the checker's tolerance), every UAV stays home.
+    """
+    v = instance.n_uavs
+    limit = length_limit(instance.max_distance)
+    for c in candidates:
+        u = int(routed.unique[j * per_instance + c])
+        rows = slice(u * v, (u + 1) * v)
+        routes = routes_from_actions(routed.actions[rows], routed.task_ids[rows])
+        if order is not None:
+            copy_order = order[j * (per_instance // samples) + c // samples].tolist()
+            routes = [[copy_order[t] for t in route] for route in routes]
+        objective, lengths = evaluate_routes(instance, routes)
+        if all(length <= limit for length in lengths):
+            return tuple(tuple(r) for r in routes), objective, lengths
+    logger.warning("instance %r: no candidate fits D; every UAV stays home", instance.name)
+    empty: tuple[tuple[int, ...], ...] = tuple(() for _ in range(v))
+    objective, lengths = evaluate_routes(instance, empty)
+    return empty, objective, lengths
 
 
 def random_allocation_solve(

@@ -125,9 +125,13 @@ class AttentionModel(nn.Module):
         glimpse_k, glimpse_v, logit_k = self.project_nodes(emb).chunk(3, dim=-1)
         h = self.config.n_heads
         bs, n1, d = emb.shape
-        # [BS, H, n+1, d/H] per-head keys and values for the glimpse.
-        gk = glimpse_k.view(bs, n1, h, d // h).transpose(1, 2)
-        gv = glimpse_v.view(bs, n1, h, d // h).transpose(1, 2)
+        # Per-head glimpse keys [BS, H, d/H, n+1] (already transposed), values
+        # [BS, H, n+1, d/H] and logit keys [BS, d, n+1], made contiguous once: as
+        # strided views, every step's matmul would copy them first (at N=1000 with
+        # 128 samples those copies were half the decoding time).
+        gk_t = glimpse_k.view(bs, n1, h, d // h).permute(0, 2, 3, 1).contiguous()
+        gv = glimpse_v.view(bs, n1, h, d // h).transpose(1, 2).contiguous()
+        logit_k_t = logit_k.transpose(-1, -2).contiguous()
 
         state = OPState.initialize(batch)
         steps_logp: list[Tensor] = []
@@ -138,11 +142,12 @@ class AttentionModel(nn.Module):
             remaining = state.remaining().to(emb.dtype)[:, None, None]
             query = fixed + self.project_step(torch.cat([cur, remaining], dim=-1))  # [BS,1,d]
             q = query.view(bs, 1, h, d // h).transpose(1, 2)  # [BS, H, 1, d/H]
-            compat = (q @ gk.transpose(-1, -2)) / math.sqrt(d // h)  # [BS, H, 1, n+1]
+            compat = (q @ gk_t) / math.sqrt(d // h)  # [BS, H, 1, n+1]
             compat = compat.masked_fill(mask[:, None, None, :], float("-inf"))
             heads = torch.softmax(compat, dim=-1) @ gv  # [BS, H, 1, d/H]
             glimpse = self.project_out(heads.transpose(1, 2).reshape(bs, 1, d))
-            logits = (glimpse @ logit_k.transpose(-1, -2)).squeeze(1) / math.sqrt(d)
+            # fp32 from here even under bf16 autocast: the choice is made on these.
+            logits = (glimpse @ logit_k_t).squeeze(1).float() / math.sqrt(d)
             logits = self.config.tanh_clip * torch.tanh(logits)
             logp = torch.log_softmax(logits.masked_fill(mask, float("-inf")), dim=-1)
             if decode == "greedy":

@@ -89,6 +89,7 @@ class AllocationPolicy(nn.Module):
         subsets = self.subset_ff(self.project_subsets(context))  # H_t^TS, eq. 17
         # eq. 18 with W2 split into its subset half (the task half is in task_term).
         logits = nn.functional.linear(subsets, self.head.weight[:, :d]) + task_term
+        logits = logits.float()  # fp32 probabilities even under bf16 autocast
         return torch.log_softmax(logits, dim=-1)
 
     def _task_term(self, tasks: Tensor) -> Tensor:
@@ -111,7 +112,7 @@ class AllocationPolicy(nn.Module):
         has_task = torch.zeros(bs, v, 1, dtype=torch.bool, device=tasks.device)
         rows = torch.arange(bs, device=tasks.device)
         uav = torch.zeros(bs, n, dtype=torch.long, device=tasks.device)
-        logp_chosen = tasks.new_zeros(bs, n)
+        logp_chosen = tasks.new_zeros(bs, n, dtype=torch.promote_types(tasks.dtype, torch.float32))
         for t in range(n):
             context = torch.where(has_task, pooled, torch.zeros_like(pooled)).reshape(bs, v * d)
             logp = self._contexts_to_logp(context, task_term[:, t])

@@ -1,0 +1,123 @@
+"""Fast inference: bf16 detection and autocast, and routing only distinct allocations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import models.dldrl as dldrl
+from models.dldrl import solve_dldrl
+from models.lower.attention_model import AttentionModel, LowerModelConfig
+from models.precision import (
+    bf16_inference_supported,
+    inference_autocast,
+    resolve_precision,
+)
+from models.problem.checker import check_all
+from models.problem.generate import generate_instances
+from models.problem.instance import Instance
+from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
+
+
+def _cpuinfo(tmp_path, flags: str) -> str:
+    path = tmp_path / "cpuinfo"
+    path.write_text(f"processor\t: 0\nflags\t\t: fpu sse2 {flags}\nbogomips\t: 1\n")
+    return str(path)
+
+
+def test_bf16_is_detected_from_the_cpu_flags(tmp_path):
+    assert bf16_inference_supported("cpu", _cpuinfo(tmp_path, "avx512f amx_bf16 amx_tile"))
+    assert bf16_inference_supported("cpu", _cpuinfo(tmp_path, "avx512_bf16"))
+    assert not bf16_inference_supported("cpu", _cpuinfo(tmp_path, "avx2 avx512f"))
+    assert not bf16_inference_supported("cpu", str(tmp_path / "missing"))
+
+
+def test_resolve_precision(monkeypatch):
+    assert resolve_precision("fp32", "cpu") == "fp32"
+    assert resolve_precision("bf16", "cpu") == "bf16"
+    monkeypatch.setenv("DLDRL_BF16", "0")
+    assert resolve_precision("auto", "cpu") == "fp32"
+    monkeypatch.delenv("DLDRL_BF16")
+    expected = "bf16" if bf16_inference_supported("cpu") else "fp32"
+    assert resolve_precision("auto", "cpu") == expected
+    with pytest.raises(ValueError, match="precision"):
+        resolve_precision("fp16", "cpu")
+
+
+def test_inference_autocast_casts_matmuls_only_in_bf16():
+    x = torch.randn(4, 8)
+    w = torch.randn(8, 3)
+    with inference_autocast("bf16", "cpu"):
+        assert (x @ w).dtype == torch.bfloat16
+        d = torch.rand(4, 2, dtype=torch.float64)
+        assert (d - d[:1]).norm(dim=-1).dtype == torch.float64  # lengths stay float64
+    with inference_autocast("fp32", "cpu"):
+        assert (x @ w).dtype == torch.float32
+
+
+@pytest.fixture(scope="module")
+def models():
+    torch.manual_seed(0)
+    upper = AllocationPolicy(UpperModelConfig(3, 32, 4, 2, 64)).eval()
+    lower = AttentionModel(LowerModelConfig(embed_dim=32, n_heads=4, n_layers=2, ff_hidden=64))
+    return upper, lower.eval()
+
+
+def _instances(seed: int) -> list[Instance]:
+    rng = np.random.default_rng(seed)
+    return [
+        *generate_instances(30, 3, 4, seed, max_distance=2.0),
+        *generate_instances(4, 3, 3, seed + 1, max_distance=2.0),  # few tasks: repeats
+        Instance(rng.random(2), rng.random((9, 2)), 3, 1.5, prizes=rng.random(9), name="prizes"),
+    ]
+
+
+@pytest.mark.parametrize("decode", ["greedy", "sampling"])
+@pytest.mark.parametrize("augment", [1, 8])
+def test_bf16_solutions_pass_the_checker(models, decode, augment):
+    upper, lower = models
+    insts = _instances(1)
+    sols = solve_dldrl(
+        upper,
+        lower,
+        insts,
+        decode,
+        samples=6,
+        generator=torch.Generator().manual_seed(0),
+        augment=augment,
+        precision="bf16",
+    )
+    results = check_all(insts, sols)
+    assert all(r.feasible for r in results), [r.errors for r in results if not r.feasible]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_dedupe_gives_the_same_solutions_and_routes_fewer_rows(models, monkeypatch, seed):
+    upper, lower = models
+    insts = _instances(seed)
+    routed_rows: list[int] = []
+    real = dldrl.route_allocation
+
+    def counting(*args, **kwargs):
+        routed_rows.append(int(args[4].shape[0]))  # the allocation rows routed
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(dldrl, "route_allocation", counting)
+    runs = {}
+    for dedupe in (False, True):
+        routed_rows.clear()
+        sols = solve_dldrl(
+            upper,
+            lower,
+            insts,
+            "sampling",
+            samples=16,
+            generator=torch.Generator().manual_seed(seed),
+            precision="fp32",
+            dedupe=dedupe,
+        )
+        runs[dedupe] = ([(s.routes, s.objective) for s in sols], sum(routed_rows))
+    assert runs[True][0] == runs[False][0]
+    assert runs[False][1] == 16 * len(insts)
+    assert runs[True][1] < runs[False][1]  # the 4-task instances repeat allocations
