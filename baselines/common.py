@@ -46,11 +46,15 @@ def scaled_distances(instance: Instance, task_ids: npt.ArrayLike) -> IntArray:
     """
     ids = np.asarray(task_ids, dtype=np.int64).reshape(-1)
     points = np.vstack([instance.depot[None, :], instance.tasks[ids]])  # [m + 1, 2]
-    diff = points[:, None, :] - points[None, :, :]
-    dist = np.hypot(diff[..., 0], diff[..., 1])
-    scaled = np.ceil(dist * (DIST_SCALE / instance.max_distance))
-    np.fill_diagonal(scaled, 0.0)
-    return scaled.astype(np.int64)
+    # In place on two [m + 1, m + 1] buffers: at N = 1000 the temporaries of the
+    # plain expression cost more than the arithmetic.
+    dist = np.subtract.outer(points[:, 0], points[:, 0])
+    dy = np.subtract.outer(points[:, 1], points[:, 1])
+    np.hypot(dist, dy, out=dist)
+    dist *= DIST_SCALE / instance.max_distance
+    np.ceil(dist, out=dist)
+    np.fill_diagonal(dist, 0.0)
+    return dist.astype(np.int64)
 
 
 def candidate_tasks(instance: Instance) -> IntArray:

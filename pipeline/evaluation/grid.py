@@ -23,8 +23,11 @@ Other method keys: ``samples`` (0: the paper's default), ``time_limit`` (seconds
 number or a list), ``seed``, ``ortools_gls``, ``milp_max_tasks``, ``batch_size``,
 ``uavs`` / ``tasks`` (run this method only on those V / N), ``count`` (run it on the
 first ``count`` instances only, as the paper ran Gurobi on 30 of 500), ``polish``
-(true: run ``dldrl solve --polish`` on every solution; the label gets "+ polish" and
-the time includes the polish).
+(true or "insertion": run ``dldrl solve --polish`` on every solution, label "+ polish";
+"pyvrp-ls": one pass of PyVRP's local search, label "+ PyVRP LS"; the time includes
+it), ``augment`` (K: ``dldrl solve --augment K``), ``refine = "pyvrp"`` with
+``refine_time`` (seconds, a number or a list: ``dldrl solve --refine pyvrp
+--refine-time S``, label "→ PyVRP S s", the time includes the method's).
 
 A *column* is one method with one setting of every option; a *cell* is one column on
 one (V, N) instance set. Unknown keys, unknown methods, bad V or N and a MILP column
@@ -33,7 +36,6 @@ on instances too large for it are errors that name the file and the entry.
 
 from __future__ import annotations
 
-import argparse
 import math
 import re
 import tomllib
@@ -42,12 +44,13 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.config import DEVICE_PATTERN, ConfigError, from_dict
+from pipeline.solvers import AUGMENT_METHODS, METHODS, MODEL_METHODS, POLISHERS, SolveOptions
 
 #: Methods that run one instance at a time and may spread over a process pool.
 CLASSICAL = frozenset({"ortools", "pyvrp", "kmeans-vnd", "milp"})
 
-#: Methods that need ``model`` (a checkpoint path or a model URI).
-MODEL_METHODS = frozenset({"am", "dl-drl", "dl-drl-i", "kmeans-am"})
+#: Label suffix of each polish.
+POLISH_LABEL = {"insertion": " + polish", "pyvrp-ls": " + PyVRP LS"}
 
 #: The paper's names of the methods, for default column labels.
 DISPLAY = {
@@ -65,8 +68,6 @@ DECODES = ("greedy", "sampling")
 
 
 def _method_names() -> list[str]:
-    from pipeline.commands.solve import METHODS
-
     return sorted(METHODS)
 
 
@@ -109,7 +110,10 @@ class MethodEntry:
     tasks: Any = None
     count: int = 0
     train_n: int = 0
-    polish: bool = False
+    polish: Any = False
+    augment: int = 1
+    refine: str = ""
+    refine_time: Any = 1.0
 
     def __post_init__(self) -> None:
         names = _method_names()
@@ -136,6 +140,23 @@ class MethodEntry:
         object.__setattr__(
             self, "time_limit", tuple(None if t is None else float(t) for t in limits)
         )
+        object.__setattr__(self, "polish", _polish_name(self.polish))
+        if self.refine not in ("", "pyvrp"):
+            raise ValueError(f"refine must be 'pyvrp' (or left out), got {self.refine!r}")
+        refine_times = (
+            self.refine_time if isinstance(self.refine_time, list | tuple) else [self.refine_time]
+        )
+        for t in refine_times:
+            ok = isinstance(t, int | float) and not isinstance(t, bool) and math.isfinite(t)
+            if not (ok and t > 0):
+                raise ValueError(f"refine_time must be a number > 0 or a list of them, got {t!r}")
+        if len(refine_times) > 1 and not self.refine:
+            raise ValueError("refine_time lists need refine = 'pyvrp'")
+        object.__setattr__(self, "refine_time", tuple(float(t) for t in refine_times))
+        if isinstance(self.augment, bool) or not isinstance(self.augment, int) or self.augment < 1:
+            raise ValueError(f"augment must be an integer >= 1, got {self.augment!r}")
+        if self.augment > 1 and self.method not in AUGMENT_METHODS:
+            raise ValueError(f"augment applies to {', '.join(sorted(AUGMENT_METHODS))} only")
         if self.method in MODEL_METHODS and not self.model:
             raise ValueError(
                 f"method {self.method!r} needs model = a checkpoint path or a model URI "
@@ -163,38 +184,59 @@ class MethodEntry:
     def columns(self) -> list[Column]:
         explicit = bool(self.label)
         base = self.label or DISPLAY.get(self.method, self.method)
+        refine_times: tuple[float | None, ...] = self.refine_time if self.refine else (None,)
         out = []
         for decode in self.decode:
             for limit in self.time_limit:
-                parts = []
-                if len(self.decode) > 1 or (not explicit and self.method in MODEL_METHODS):
-                    parts.append(decode.capitalize())
-                if len(self.time_limit) > 1 or (not explicit and limit is not None):
-                    parts.append(f"{limit:g}s")
-                label = f"{base} ({', '.join(parts)})" if parts else base
-                if self.polish:
-                    label += " + polish"
-                out.append(
-                    Column(
-                        id=_slug(label),
-                        label=label,
-                        method=self.method,
-                        model=self.model,
-                        decode=decode,
-                        samples=self.samples,
-                        time_limit=limit,
-                        seed=self.seed,
-                        ortools_gls=self.ortools_gls,
-                        milp_max_tasks=self.milp_max_tasks,
-                        batch_size=self.batch_size,
-                        uavs=self.uavs,
-                        tasks=self.tasks,
-                        count=self.count,
-                        train_n=self.train_n,
-                        polish=self.polish,
+                for refine_time in refine_times:
+                    parts = []
+                    if len(self.decode) > 1 or (not explicit and self.method in MODEL_METHODS):
+                        parts.append(decode.capitalize())
+                    if len(self.time_limit) > 1 or (not explicit and limit is not None):
+                        parts.append(f"{limit:g}s")
+                    if self.augment > 1 and not explicit:
+                        parts.append(f"aug {self.augment}")
+                    label = f"{base} ({', '.join(parts)})" if parts else base
+                    if self.polish:
+                        label += POLISH_LABEL[self.polish]
+                    if refine_time is not None:
+                        label += f" → PyVRP {refine_time:g} s"
+                    out.append(
+                        Column(
+                            id=_slug(label),
+                            label=label,
+                            method=self.method,
+                            model=self.model,
+                            decode=decode,
+                            samples=self.samples,
+                            time_limit=limit,
+                            seed=self.seed,
+                            ortools_gls=self.ortools_gls,
+                            milp_max_tasks=self.milp_max_tasks,
+                            batch_size=self.batch_size,
+                            uavs=self.uavs,
+                            tasks=self.tasks,
+                            count=self.count,
+                            train_n=self.train_n,
+                            polish=self.polish or None,
+                            augment=self.augment,
+                            refine_time=refine_time,
+                        )
                     )
-                )
         return out
+
+
+def _polish_name(value: Any) -> str:
+    """A grid's ``polish`` as a polisher name ("" for none)."""
+    if value is False or value == "":
+        return ""
+    if value is True:
+        return "insertion"
+    if value not in POLISHERS:
+        raise ValueError(
+            f"polish must be true, false or one of {', '.join(POLISHERS)}, got {value!r}"
+        )
+    return str(value)
 
 
 @dataclass(frozen=True)
@@ -216,7 +258,9 @@ class Column:
     tasks: tuple[int, ...] | None
     count: int
     train_n: int
-    polish: bool = False
+    polish: str | None = None
+    augment: int = 1
+    refine_time: float | None = None  # None: no refinement
 
     @property
     def classical(self) -> bool:
@@ -237,8 +281,14 @@ class Column:
 
     def settings(self, v: int, n: int, device: str) -> dict[str, Any]:
         """Everything that can change this column's results on cell (V, N)."""
-        # "polish" only when set, so the cache keys of unpolished cells stay as they were.
-        extra: dict[str, Any] = {"polish": True} if self.polish else {}
+        # The newer keys only when set, so the cache keys of plain cells stay as they were.
+        extra: dict[str, Any] = {}
+        if self.polish:
+            extra["polish"] = True if self.polish == "insertion" else self.polish
+        if self.augment > 1:
+            extra["augment"] = self.augment
+        if self.refine_time is not None:
+            extra["refine"] = {"search": "pyvrp", "time": self.refine_time}
         return extra | {
             "method": self.method,
             "model": self.model_for(v, n),
@@ -251,30 +301,28 @@ class Column:
             "device": device if self.method in MODEL_METHODS else "cpu",
         }
 
-    def namespace(self, v: int, n: int, device: str) -> argparse.Namespace:
-        """The ``dldrl solve`` arguments of this column on cell (V, N).
+    def options(self, v: int, n: int, device: str) -> SolveOptions:
+        """The solve options of this column on cell (V, N).
 
-        Built by the solve command's own parser, so every option keeps its CLI default.
+        A ``models:/`` model resolves in the default registry ($MLFLOW_TRACKING_URI or
+        ~/.dldrl) when it is solved, as with ``dldrl solve``.
         """
-        from pipeline.commands import solve
-
-        parser = argparse.ArgumentParser(add_help=False)
-        solve.add_parser(parser.add_subparsers())
-        ns = parser.parse_args(["solve", "-", "--method", self.method, "--out", "-"])
-        ns.model = self.model_for(v, n) or None
-        ns.decode = self.decode
-        ns.samples = self.samples or solve.DEFAULT_SAMPLES.get(self.method, 1)
-        ns.time_limit = self.time_limit
-        ns.seed = self.seed
-        ns.ortools_gls = self.ortools_gls
-        ns.milp_max_tasks = self.milp_max_tasks
-        ns.batch_size = self.batch_size
-        ns.device = device
-        # A models:/ URI resolves in the default registry ($MLFLOW_TRACKING_URI or
-        # ~/.dldrl), to the checkpoint it names, as `dldrl solve` does.
-        ns.tracking_uri = None
-        solve._resolve_registry_model(ns)
-        return ns
+        return SolveOptions(
+            method=self.method,
+            model=self.model_for(v, n) or None,
+            decode=self.decode,
+            samples=self.samples,
+            batch_size=self.batch_size,
+            seed=self.seed,
+            time_limit=self.time_limit,
+            ortools_gls=self.ortools_gls,
+            milp_max_tasks=self.milp_max_tasks,
+            device=device,
+            augment=self.augment,
+            polish=self.polish,
+            refine="pyvrp" if self.refine_time is not None else None,
+            refine_time=self.refine_time or 1.0,
+        )
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,9 @@
 """Run an evaluation grid: instances, the per-cell cache, solving and checking.
 
-Every cell (one column on one (V, N) instance set) solves through the registry of
-``dldrl solve`` (:data:`pipeline.commands.solve.METHODS`) with the arguments that
-command would get; ``milp`` calls :func:`baselines.milp.solve_milp` directly so that
-its proven bound reaches the cache. Every solution then goes through
+Every cell (one column on one (V, N) instance set) solves through the solver
+registry (:func:`pipeline.solvers.solve`, as ``dldrl solve`` does) with the column's
+:class:`~pipeline.solvers.SolveOptions`; ``milp`` calls
+:func:`baselines.milp.solve_milp` directly so that its proven bound reaches the cache. Every solution then goes through
 :func:`models.problem.checker.check_solution`: the objective recorded is the
 checker's, and a cell with any rejected solution is an error, not a number.
 
@@ -21,6 +21,7 @@ cells instead of solving them again, so an interrupted grid continues where it s
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import logging
@@ -214,20 +215,27 @@ def solve_one(
 
         limit = DEFAULT_TIME_LIMIT if column.time_limit is None else column.time_limit
         r = solve_milp(instance, time_limit=limit, max_tasks=column.milp_max_tasks)
-        return r.solution, {"bound": r.bound, "optimal": r.optimal}
-    from pipeline.commands.solve import METHODS
+        from pipeline.solvers import post_search
 
-    (sol,) = METHODS[column.method]([instance], column.namespace(v, n, "cpu"))
+        solution = post_search(instance, r.solution, column.options(v, n, "cpu"))
+        return solution, {"bound": r.bound, "optimal": r.optimal}
+    from pipeline.solvers import solve
+
+    (sol,) = solve([instance], column.options(v, n, "cpu"))
     return sol, {}
 
 
 def solve_batch(
-    column: Column, v: int, n: int, instances: list[Instance], device: str
+    column: Column, v: int, n: int, instances: list[Instance], device: str, search: bool = True
 ) -> list[Solution]:
-    """Solve a whole instance set with a learned column, batched, in this process."""
-    from pipeline.commands.solve import METHODS
+    """Solve a whole instance set with a learned column, batched, in this process
+    (``search=False``: without the column's polish and refinement)."""
+    from pipeline.solvers import solve
 
-    return METHODS[column.method](instances, column.namespace(v, n, device))
+    options = column.options(v, n, device)
+    if not search:
+        options = dataclasses.replace(options, polish=None, refine=None)
+    return solve(instances, options)
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
@@ -334,7 +342,7 @@ class Runner:
                 continue
             seen.add((col.method, col.model_for(v, n)))
             try:
-                solve_batch(col, v, n, sets[v, n].instances[:1], self.grid.device)
+                solve_batch(col, v, n, sets[v, n].instances[:1], self.grid.device, search=False)
             except InputError as exc:
                 raise InputError(f"cell U{v} N{n} {col.label!r}: {exc}") from None
 
@@ -385,15 +393,9 @@ class Runner:
     def _solve(
         self, col: Column, v: int, n: int, insts: list[Instance]
     ) -> tuple[list[Solution], list[dict[str, Any]]]:
-        solutions, extras = self._solve_raw(col, v, n, insts)
-        if col.polish:
-            from baselines.polish import DEFAULT_TIME_LIMIT, polish
-
-            solutions = [
-                polish(inst, sol, DEFAULT_TIME_LIMIT)
-                for inst, sol in zip(insts, solutions, strict=True)
-            ]
-        return solutions, extras
+        # Polish and refinement run inside the solve (in the pool worker for
+        # classical columns), so each solution's time includes them.
+        return self._solve_raw(col, v, n, insts)
 
     def _solve_raw(
         self, col: Column, v: int, n: int, insts: list[Instance]

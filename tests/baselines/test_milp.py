@@ -1,6 +1,6 @@
 """The MILP of eqs. 1-8 (``milp``) and the classical methods on hand-worked instances.
 
-The hand-worked cases run through the ``dldrl solve`` registry (``METHODS``) with the
+The hand-worked cases run through the solver registry (``pipeline.solvers``) with the
 arguments the command line would give, for every classical method: ``milp``,
 ``ortools``, ``pyvrp`` and ``kmeans-vnd``. Each must find the optimum worked out in
 the docstring, and the checker must accept every solution.
@@ -23,6 +23,7 @@ from models.problem.checker import check_solution
 from models.problem.generate import generate_instances
 from models.problem.instance import InputError, Instance, Solution
 from models.problem.io import load_solutions, save_instances
+from pipeline import solvers
 from pipeline.cli import main
 from pipeline.commands import solve
 
@@ -43,7 +44,7 @@ def _solve(method: str, inst: Instance) -> Solution:
     solve.add_parser(parser.add_subparsers())
     args = parser.parse_args(["solve", "-", "--method", method, *OPTIONS[method], "--out", "-"])
     with contextlib.redirect_stdout(io.StringIO()):  # milp prints each bound
-        (sol,) = solve.METHODS[method]([inst], args)
+        (sol,) = solvers.solve([inst], solve.options_from_args(args))
     result = check_solution(inst, sol)
     assert result.feasible, result.errors
     assert sol.objective == result.objective

@@ -23,8 +23,8 @@ from models.problem.generate import generate_instances
 from models.problem.instance import Solution
 from models.problem.io import load_instances, load_solutions, save_instances
 from models.upper.allocation_model import AllocationPolicy
+from pipeline import solvers
 from pipeline.cli import main
-from pipeline.commands import solve
 from pipeline.config import ITSRunConfig, from_dict, to_dict
 from pipeline.evaluation import runner
 from pipeline.evaluation.report import gaps
@@ -201,7 +201,7 @@ def test_learned_columns_and_an_infeasible_cell(checkpoints, tmp_path, monkeypat
         # Visits task 0 twice and claims an objective it did not earn.
         return [Solution(i.name, "broken", ((0, 0),), 5.0, (0.0,)) for i in instances]
 
-    monkeypatch.setitem(solve.METHODS, "kmeans-vnd", broken)
+    monkeypatch.setitem(solvers.METHODS, "kmeans-vnd", broken)
     out = tmp_path / "eval"
     argv = ["evaluate", "--config", str(grid), "--out", str(out), "--no-mlflow", "--quiet"]
     code, _, err = _run(argv)
@@ -330,4 +330,71 @@ def test_polish_must_be_a_boolean(tmp_path):
         tmp_path, 'tasks = [10]\n[[methods]]\nmethod = "ortools"\npolish = "yes"\n'
     )
     assert code == 2
-    assert "methods[0] (ortools).polish: must be true or false, got 'yes'" in err
+    assert "methods[0] (ortools): polish must be true, false or one of" in err
+
+
+REFINE_GRID = """\
+uavs = [2]
+tasks = [12]
+count = 3
+
+[[methods]]
+method = "dl-drl"
+label = "DL-DRL (Greedy)"
+model = "{its}"
+
+[[methods]]
+method = "dl-drl"
+label = "DL-DRL (Greedy)"
+model = "{its}"
+refine = "pyvrp"
+refine_time = [0.05, 0.1]
+
+[[methods]]
+method = "kmeans-vnd"
+polish = "pyvrp-ls"
+"""
+
+
+def test_refine_columns_expand_per_budget_and_never_lose_a_task(checkpoints, tmp_path):
+    grid = tmp_path / "grid.toml"
+    grid.write_text(REFINE_GRID.format(its=checkpoints["its"]))
+    out = tmp_path / "eval"
+    argv = ["evaluate", "--config", str(grid), "--out", str(out), "--no-mlflow", "--quiet"]
+    code, _, err = _run(argv)
+    assert code == 0, err
+    cells = {c["column"]: c for c in _read_csv(out / "cells.csv")}
+    assert set(cells) == {
+        "dl-drl-greedy",
+        "dl-drl-greedy-pyvrp-0.05-s",
+        "dl-drl-greedy-pyvrp-0.1-s",
+        "k-means-vnd-pyvrp-ls",
+    }
+    table = (out / "table.md").read_text()
+    assert "| U2 | DL-DRL (Greedy) → PyVRP 0.1 s |" in table
+    assert "| U2 | K-means+VND + PyVRP LS |" in table
+    insts = generate_instances(12, 2, 3, 1234)
+    plain = load_solutions(out / "solutions" / "u2-n12-dl-drl-greedy.jsonl")
+    refined = load_solutions(out / "solutions" / "u2-n12-dl-drl-greedy-pyvrp-0.1-s.jsonl")
+    assert {s.method for s in refined} == {"dl-drl → PyVRP 0.1 s"}
+    assert all(r.feasible for r in check_all(insts, plain) + check_all(insts, refined))
+    assert all(a.objective >= b.objective for a, b in zip(refined, plain, strict=True))
+    # The refined time holds the method's share and the refinement's budget.
+    assert all(a.time_s >= 0.1 for a in refined)
+    assert len(list((out / "cells").iterdir())) == 4  # one cache key per budget
+
+
+@pytest.mark.parametrize(
+    ("body", "message"),
+    [
+        ('refine = "ortools"', "refine must be 'pyvrp'"),
+        ("refine_time = [0.1, 0.2]", "refine_time lists need refine = 'pyvrp'"),
+        ('refine = "pyvrp"\nrefine_time = -1', "refine_time must be a number > 0"),
+        ("augment = 8", "augment applies to dl-drl, dl-drl-i only"),
+    ],
+)
+def test_bad_search_keys_name_the_entry(tmp_path, body, message):
+    code, err = _bad_grid(tmp_path, f'tasks = [10]\n[[methods]]\nmethod = "ortools"\n{body}\n')
+    assert code == 2
+    assert "methods[0] (ortools)" in err
+    assert message in err

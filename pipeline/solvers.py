@@ -1,0 +1,306 @@
+"""The solver registry: every method by name, typed options, and the post-search steps.
+
+:data:`METHODS` maps a method name to ``(instances, options) -> solutions``; both
+``dldrl solve`` and ``dldrl evaluate`` call :func:`solve`, which runs the method
+and then, when asked, polishes (``polish``) and refines (``refine = "pyvrp"``)
+every solution. The options are one frozen, validated :class:`SolveOptions`; a
+``models:/<name>@<alias>`` model is resolved in the registry once, by :func:`solve`.
+
+Every solution's ``time_s`` is the whole wall time spent on its instance: the
+method's (a batch's time shared by its instances for the learned methods), plus
+the polish, plus the refinement.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from baselines.milp import DEFAULT_MAX_TASKS as MILP_MAX_TASKS
+from baselines.milp import DEFAULT_TIME_LIMIT as MILP_TIME_LIMIT
+from models.lower.attention_model import AttentionModel
+from models.problem.instance import InputError, Instance, Solution
+
+#: Samples per instance with decode "sampling" when ``samples`` is 0 (the paper's).
+DEFAULT_SAMPLES = {"dl-drl": 128, "dl-drl-i": 128, "am": 1280, "kmeans-am": 1280}
+
+#: Methods that need a model (a checkpoint path or a ``models:/`` URI).
+MODEL_METHODS = frozenset({"am", "dl-drl", "dl-drl-i", "kmeans-am"})
+
+#: Methods whose input the symmetries of the square can augment.
+AUGMENT_METHODS = frozenset({"dl-drl", "dl-drl-i"})
+
+#: Searches that ``refine`` may name.
+REFINERS = ("pyvrp",)
+
+#: Local searches that ``polish`` may name: ours (2-opt, or-opt, insertion) or one
+#: exhaustive pass of PyVRP's local search.
+POLISHERS = ("insertion", "pyvrp-ls")
+
+
+@dataclass(frozen=True)
+class SolveOptions:
+    """How to solve: the method and every option any method reads.
+
+    ``samples = 0`` means the method's default (:data:`DEFAULT_SAMPLES`);
+    ``time_limit = None`` the method's own (PyVRP 1 s, MILP 60 s, OR-Tools descent
+    none). ``augment = K`` decodes K symmetric copies of every instance and keeps the
+    best. ``polish`` names a local search run on every solution (None: none);
+    ``refine = "pyvrp"`` then warm-starts PyVRP from it for ``refine_time`` seconds.
+    """
+
+    method: str
+    model: str | None = None
+    model_uri: str | None = None  # what the user named, when ``model`` was resolved from it
+    tracking_uri: str | None = None
+    decode: str = "greedy"
+    samples: int = 0
+    batch_size: int = 256
+    seed: int = 0
+    time_limit: float | None = None
+    ortools_gls: bool = False
+    milp_max_tasks: int = MILP_MAX_TASKS
+    device: str = "cpu"
+    augment: int = 1
+    polish: str | None = None
+    polish_time_limit: float = 1.0
+    refine: str | None = None
+    refine_time: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise InputError(f"unknown method {self.method!r}; known: {', '.join(sorted(METHODS))}")
+        if self.method in MODEL_METHODS and not self.model:
+            raise InputError(f"method {self.method} needs a model (a checkpoint or models:/ URI)")
+        if self.decode not in ("greedy", "sampling"):
+            raise InputError(f"decode must be 'greedy' or 'sampling', got {self.decode!r}")
+        for name, low in (("samples", 0), ("batch_size", 1), ("seed", 0), ("augment", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise InputError(f"{name} must be an integer >= {low}, got {value!r}")
+        if self.augment > 1 and self.method not in AUGMENT_METHODS:
+            raise InputError(
+                f"augment applies to {', '.join(sorted(AUGMENT_METHODS))}, not {self.method}"
+            )
+        for name in ("time_limit", "polish_time_limit", "refine_time"):
+            value = getattr(self, name)
+            if value is None and name == "time_limit":
+                continue
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise InputError(f"{name} must be a number > 0, got {value!r}")
+        if self.ortools_gls and self.method != "ortools":
+            raise InputError("ortools_gls applies to method 'ortools' only")
+        if self.polish is not None and self.polish not in POLISHERS:
+            raise InputError(f"polish must be one of {', '.join(POLISHERS)}, got {self.polish!r}")
+        if self.refine is not None and self.refine not in REFINERS:
+            raise InputError(f"refine must be one of {', '.join(REFINERS)}, got {self.refine!r}")
+
+    @property
+    def sample_count(self) -> int:
+        """Samples per instance with decode "sampling" (the default when 0)."""
+        return self.samples or DEFAULT_SAMPLES.get(self.method, 1)
+
+    def generator(self) -> torch.Generator:
+        gen = torch.Generator(device=self.device)
+        gen.manual_seed(self.seed)
+        return gen
+
+
+Solver = Callable[[list[Instance], SolveOptions], list[Solution]]
+
+
+def _lower_model(options: SolveOptions) -> AttentionModel:
+    from pipeline.pretrain_lower import load_lower_model
+
+    assert options.model is not None  # SolveOptions requires it for these methods
+    return load_lower_model(options.model, options.device)
+
+
+def _solve_am(instances: list[Instance], options: SolveOptions) -> list[Solution]:
+    from models.lower.solve import solve_single_uav
+
+    return solve_single_uav(
+        _lower_model(options),
+        instances,
+        options.decode,
+        options.sample_count,
+        options.batch_size,
+        options.generator(),
+        method="am",
+    )
+
+
+def _its_variant(path: str) -> str:
+    """The ``its.variant`` a DL-DRL checkpoint was trained with."""
+    from storage.checkpoints import CheckpointError, load_checkpoint
+
+    ckpt = load_checkpoint(path)
+    try:
+        return str(ckpt["run_config"]["its"]["variant"])
+    except (KeyError, TypeError):
+        raise CheckpointError(f"{path}: DL-DRL checkpoint has no run_config.its.variant") from None
+
+
+def check_fleet_size(
+    instances: list[Instance], n_uavs: int, model: str, tracking_uri: str | None
+) -> None:
+    """A model allocates to the V it was trained for; never solve another V silently."""
+    wrong = next((i for i in instances if i.n_uavs != n_uavs), None)
+    if wrong is None:
+        return
+    from pipeline.registry import describe_models
+
+    try:
+        known = describe_models(tracking_uri)
+    except Exception as exc:  # the registry is optional for path models
+        known = f"(registry not readable: {type(exc).__name__})"
+    raise InputError(
+        f"instance {wrong.name!r}: n_uavs is {wrong.n_uavs} but {model} allocates to "
+        f"{n_uavs} UAVs; choose a model trained for V={wrong.n_uavs}. Registered models: {known}"
+    )
+
+
+def _solve_dldrl(
+    instances: list[Instance], options: SolveOptions, variant: str | None = None
+) -> list[Solution]:
+    """DL-DRL; with ``variant``, the checkpoint must have been trained with that ITS variant."""
+    from models.dldrl import solve_dldrl
+    from pipeline.local_its import load_dldrl_models
+
+    assert options.model is not None
+    upper, lower, layout = load_dldrl_models(options.model, options.device)
+    check_fleet_size(
+        instances, upper.n_uavs, options.model_uri or options.model, options.tracking_uri
+    )
+    if variant is not None:
+        found = _its_variant(options.model)
+        if found != variant:
+            raise InputError(
+                f"--method {options.method} takes a checkpoint trained with its.variant = "
+                f"{variant!r}, but {options.model} was trained with its.variant = {found!r}; "
+                "use --method dl-drl for it"
+            )
+    # Passed only when asked for, so a solver without the option keeps working.
+    extra: dict[str, Any] = {"augment": options.augment} if options.augment > 1 else {}
+    return solve_dldrl(
+        upper,
+        lower,
+        instances,
+        options.decode,
+        options.sample_count,
+        max(1, options.batch_size // upper.n_uavs),  # B instances route B*V subsets
+        options.generator(),
+        layout,
+        method=options.method,
+        **extra,
+    )
+
+
+def _solve_dldrl_i(instances: list[Instance], options: SolveOptions) -> list[Solution]:
+    """DL-DRL-I (paper V-C): the same solver on a checkpoint whose layers were trained
+    independently (``its.variant = "independent"``)."""
+    return _solve_dldrl(instances, options, variant="independent")
+
+
+def _solve_milp(instances: list[Instance], options: SolveOptions) -> list[Solution]:
+    """The MILP of eqs. 1-8 under HiGHS; prints each instance's proven bound and gap."""
+    from baselines.milp import check_size, solve_milp
+
+    check_size(instances, options.milp_max_tasks)  # refuse before any work
+    limit = MILP_TIME_LIMIT if options.time_limit is None else options.time_limit
+    solutions = []
+    for inst in instances:
+        result = solve_milp(inst, time_limit=limit, max_tasks=options.milp_max_tasks)
+        print(result.summary())
+        solutions.append(result.solution)
+    return solutions
+
+
+def _solve_ortools(instances: list[Instance], options: SolveOptions) -> list[Solution]:
+    from baselines.ortools_solver import solve_ortools
+
+    limit = options.time_limit
+    if options.ortools_gls and limit is None:
+        limit = 1.0
+    return [solve_ortools(inst, gls=options.ortools_gls, time_limit=limit) for inst in instances]
+
+
+def _solve_pyvrp(instances: list[Instance], options: SolveOptions) -> list[Solution]:
+    from baselines.pyvrp_solver import DEFAULT_TIME_LIMIT, solve_pyvrp
+
+    limit = DEFAULT_TIME_LIMIT if options.time_limit is None else options.time_limit
+    return [solve_pyvrp(inst, time_limit=limit, seed=options.seed) for inst in instances]
+
+
+def _solve_kmeans_vnd(instances: list[Instance], options: SolveOptions) -> list[Solution]:
+    from baselines.vnd import solve_kmeans_vnd
+
+    return [solve_kmeans_vnd(inst, seed=options.seed) for inst in instances]
+
+
+def _solve_kmeans_am(instances: list[Instance], options: SolveOptions) -> list[Solution]:
+    from baselines.kmeans_am import solve_kmeans_am
+
+    return solve_kmeans_am(
+        _lower_model(options),
+        instances,
+        options.decode,
+        options.sample_count,
+        options.batch_size,
+        options.generator(),
+        seed=options.seed,
+    )
+
+
+#: Method name -> solver.
+METHODS: dict[str, Solver] = {
+    "am": _solve_am,
+    "dl-drl": _solve_dldrl,
+    "dl-drl-i": _solve_dldrl_i,
+    "milp": _solve_milp,
+    "ortools": _solve_ortools,
+    "pyvrp": _solve_pyvrp,
+    "kmeans-vnd": _solve_kmeans_vnd,
+    "kmeans-am": _solve_kmeans_am,
+}
+
+
+def resolved(options: SolveOptions) -> SolveOptions:
+    """``options`` with a ``models:/`` model replaced by the checkpoint it registers."""
+    from pipeline.registry import is_model_uri, resolve_model
+
+    if options.model is None or not is_model_uri(options.model):
+        return options
+    path = resolve_model(options.model, options.tracking_uri)
+    return dataclasses.replace(options, model=str(path), model_uri=options.model)
+
+
+def post_search(instance: Instance, solution: Solution, options: SolveOptions) -> Solution:
+    """``solution`` after the polish and the refinement that ``options`` ask for."""
+    if options.polish == "insertion":
+        from baselines.polish import polish
+
+        solution = polish(instance, solution, options.polish_time_limit)
+    elif options.polish == "pyvrp-ls":
+        from baselines.pyvrp_solver import pyvrp_local_search
+
+        solution = pyvrp_local_search(instance, solution, seed=options.seed)
+    if options.refine == "pyvrp":
+        from baselines.pyvrp_solver import refine_pyvrp
+
+        solution = refine_pyvrp(instance, solution, options.refine_time, seed=options.seed)
+    return solution
+
+
+def solve(instances: list[Instance], options: SolveOptions) -> list[Solution]:
+    """Solve ``instances`` with ``options.method``, then polish and refine each solution."""
+    options = resolved(options)
+    solutions = METHODS[options.method](instances, options)
+    if options.polish is None and options.refine is None:
+        return solutions
+    return [post_search(i, s, options) for i, s in zip(instances, solutions, strict=True)]
