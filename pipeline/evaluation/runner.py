@@ -3,9 +3,10 @@
 Every cell (one column on one (V, N) instance set) solves through the solver
 registry (:func:`pipeline.solvers.solve`, as ``dldrl solve`` does) with the column's
 :class:`~pipeline.solvers.SolveOptions`; ``milp`` calls
-:func:`baselines.milp.solve_milp` directly so that its proven bound reaches the cache. Every solution then goes through
-:func:`models.problem.checker.check_solution`: the objective recorded is the
-checker's, and a cell with any rejected solution is an error, not a number.
+:func:`baselines.milp.solve_milp` directly so that its proven bound reaches the
+cache. Every solution then goes through :func:`models.problem.checker.check_solution`:
+the objective recorded is the checker's, and a cell with any rejected solution is an
+error, not a number.
 
 Classical methods (``ortools``, ``pyvrp``, ``kmeans-vnd``, ``milp``) solve one
 instance per task, over a process pool of ``workers`` processes when ``workers > 1``;
