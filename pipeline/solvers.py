@@ -17,7 +17,6 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 
@@ -185,8 +184,6 @@ def _solve_dldrl(
                 f"{variant!r}, but {options.model} was trained with its.variant = {found!r}; "
                 "use --method dl-drl for it"
             )
-    # Passed only when asked for, so a solver without the option keeps working.
-    extra: dict[str, Any] = {"augment": options.augment} if options.augment > 1 else {}
     return solve_dldrl(
         upper,
         lower,
@@ -197,7 +194,7 @@ def _solve_dldrl(
         options.generator(),
         layout,
         method=options.method,
-        **extra,
+        augment=options.augment,
     )
 
 

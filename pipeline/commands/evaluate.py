@@ -86,6 +86,11 @@ def run(args: argparse.Namespace) -> int:
 
     files = write_tables(grid, result, out, grid.device)
     files.append(plot_generalisation(grid, result, out / "generalisation.png"))
+    if grid.frontier:
+        from pipeline.evaluation.frontier import frontier_markdown, plot_frontier
+
+        (out / "frontier.md").write_text(frontier_markdown(grid, result), encoding="utf-8")
+        files += [out / "frontier.md", *plot_frontier(grid, result, out)]
     grid_copy = out / "grid.toml"
     if args.config.resolve() != grid_copy.resolve():
         shutil.copyfile(args.config, grid_copy)
@@ -93,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
     print((out / "table.md").read_text(encoding="utf-8"))
     run_note = ""
     if tracking is not None:
-        run_id = log_mlflow(tracking, grid, result, files, grid_params(grid, args.workers))
+        params = grid_params(grid, args.workers)
+        run_id = log_mlflow(tracking, grid, result, files, params, out / "solutions")
         run_note = f"; MLflow run {run_id} (experiment dldrl-eval)"
     print(
         f"{result.solved} cells solved, {result.cached} from the cache; "

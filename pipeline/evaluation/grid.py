@@ -7,10 +7,12 @@ A grid file is TOML::
     uavs = [4]                   # V values
     tasks = [80, 100, 150]       # N values
     count = 500                  # instances per (V, N) cell (paper: 500)
+    count_by_n = { 1000 = 10 }   # optional: another count at some N
     seed = 1234                  # generator seed (paper: 1234)
     max_distance = 2.0           # D of generated instances
     instances = ""               # or a file per cell, e.g. "data/u{V}-n{N}.jsonl"
     device = "cpu"               # for the learned methods
+    frontier = false             # true: also the time-quality frontier (frontier.md, plots)
 
     [[methods]]                  # one entry per method; lists expand into columns
     method = "dl-drl"            # a name of ``dldrl solve --method``
@@ -199,8 +201,11 @@ class MethodEntry:
                     label = f"{base} ({', '.join(parts)})" if parts else base
                     if self.polish:
                         label += POLISH_LABEL[self.polish]
+                    # The frontier draws one line per entry and setting, across budgets.
+                    series = label if len(self.time_limit) == 1 else base
                     if refine_time is not None:
                         label += f" → PyVRP {refine_time:g} s"
+                        series += " → PyVRP"
                     out.append(
                         Column(
                             id=_slug(label),
@@ -221,6 +226,7 @@ class MethodEntry:
                             polish=self.polish or None,
                             augment=self.augment,
                             refine_time=refine_time,
+                            series=series,
                         )
                     )
         return out
@@ -261,6 +267,7 @@ class Column:
     polish: str | None = None
     augment: int = 1
     refine_time: float | None = None  # None: no refinement
+    series: str = ""  # the frontier's line: this entry across its budgets
 
     @property
     def classical(self) -> bool:
@@ -334,10 +341,12 @@ class GridConfig:
     uavs: Any = (4,)
     tasks: Any = (80,)
     count: int = 500
+    count_by_n: Any = None
     seed: int = 1234
     max_distance: float = 2.0
     instances: str = ""
     device: str = "cpu"
+    frontier: bool = False
     methods: Any = ()
 
     def __post_init__(self) -> None:
@@ -345,6 +354,17 @@ class GridConfig:
         object.__setattr__(self, "tasks", _int_list(self.tasks, "tasks", 1))
         if self.count < 1:
             raise ValueError(f"count must be >= 1, got {self.count}")
+        by_n: dict[int, int] = {}
+        if self.count_by_n is not None:
+            if not isinstance(self.count_by_n, dict):
+                raise ValueError("count_by_n must be a table {N = count, ...}")
+            for key, value in self.count_by_n.items():
+                if not str(key).isdigit() or int(key) not in self.tasks:
+                    raise ValueError(f"count_by_n: {key!r} is not an N of tasks = {self.tasks}")
+                if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                    raise ValueError(f"count_by_n.{key} must be an integer >= 1, got {value!r}")
+                by_n[int(key)] = value
+        object.__setattr__(self, "count_by_n", by_n)
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
         if not (math.isfinite(self.max_distance) and self.max_distance > 0):
@@ -377,6 +397,11 @@ class GridConfig:
     def columns(self) -> list[Column]:
         return [c for m in self.methods for c in m.columns()]
 
+    def count_for(self, n: int) -> int:
+        """Instances per cell at N: ``count_by_n``'s, else ``count``."""
+        counts: dict[int, int] = self.count_by_n
+        return counts.get(n, self.count)
+
 
 def load_grid(path: str | Path, count: int | None = None) -> GridConfig:
     """Parse and validate a grid file; ``count`` (if given) overrides its ``count``.
@@ -401,6 +426,7 @@ def load_grid(path: str | Path, count: int | None = None) -> GridConfig:
         for i, m in enumerate(raw)
     )
     data.setdefault("name", p.stem)
-    if count is not None:
+    if count is not None:  # one count for every N
         data["count"] = count
+        data.pop("count_by_n", None)
     return from_dict(GridConfig, {**data, "methods": entries}, where=p.name)

@@ -72,8 +72,12 @@ def markdown_table(grid: GridConfig, run: GridRun, device: str) -> str:
     g = gaps(run.cells)
     lines = [f"# {grid.title or grid.name}", ""]
     sources = sorted({s.source for s in run.sets.values()})
-    count = len(next(iter(run.sets.values())).instances) if run.sets else 0
-    lines.append(f"Instances: {count} per (V, N); " + "; ".join(f"`{s}`" for s in sources) + ".")
+    sizes = {n: len(s.instances) for (_, n), s in run.sets.items()}
+    if len(set(sizes.values())) <= 1:
+        per = f"{next(iter(sizes.values()), 0)} per (V, N)"
+    else:
+        per = ", ".join(f"{k} at N = {n}" for n, k in sorted(sizes.items())) + " per V"
+    lines.append(f"Instances: {per}; " + "; ".join(f"`{s}`" for s in sources) + ".")
     lines.append("")
     lines.append(
         "Obj.: mean objective (executed tasks) recomputed by the checker. Gap: eq. (20), "
@@ -102,7 +106,7 @@ def markdown_table(grid: GridConfig, run: GridRun, device: str) -> str:
                 row += [f"{c.mean_objective:.2f}", f"{g[c.key]:.2f}%", f"{c.mean_time:.2f}s"]
         lines.append("| " + " | ".join(row) + " |")
         for n, c in cells.items():
-            if c.ok and c.count != count:
+            if c.ok and c.count != sizes.get(n, c.count):
                 notes.append(f"{label}, U{v} N={n}: on the first {c.count} instances only.")
             if c.ok and c.bounds is not None:
                 proven = sum(bool(o) for o in c.optimal or [])
@@ -224,10 +228,12 @@ def log_mlflow(
     run: GridRun,
     files: Sequence[Path],
     params: dict[str, Any],
+    solutions: Path | None = None,
 ) -> str:
     """One run in experiment :data:`EXPERIMENT`: the grid as params, every cell's
     ``obj/U{V}/N{N}/{column}``, ``gap/...``, ``time/...`` (and ``bound/...`` for the
-    MILP) as metrics, the tables and the plot as artifacts. Returns the run id."""
+    MILP) as metrics, the tables and the plot as artifacts, and the per-instance
+    solution files of ``solutions`` (a folder) under ``solutions/``. Returns the run id."""
     import time
 
     from mlflow import MlflowClient
@@ -267,8 +273,16 @@ def log_mlflow(
         client.log_batch(run_id, metrics=metrics[i : i + _METRICS_PER_BATCH])
     for f in files:
         client.log_artifact(run_id, str(f))
+    if solutions is not None and solutions.is_dir():
+        client.log_artifacts(run_id, str(solutions), "solutions")
     client.set_terminated(run_id, status="FAILED" if run.failed else "FINISHED")
     return run_id
+
+
+def _torch_threads() -> int:
+    import torch
+
+    return int(torch.get_num_threads())
 
 
 def grid_params(grid: GridConfig, workers: int) -> dict[str, Any]:
@@ -279,11 +293,13 @@ def grid_params(grid: GridConfig, workers: int) -> dict[str, Any]:
         "uavs": ",".join(map(str, grid.uavs)),
         "tasks": ",".join(map(str, grid.tasks)),
         "count": grid.count,
+        "count_by_n": ",".join(f"{n}:{k}" for n, k in sorted(grid.count_by_n.items())),
         "seed": grid.seed,
         "max_distance": grid.max_distance,
         "instances": grid.instances or "generated",
         "device": grid.device,
         "workers": workers,
+        "torch_threads": _torch_threads(),
     }
     for col in grid.columns:
         opts = [f"method={col.method}", f"decode={col.decode}"]
@@ -293,6 +309,12 @@ def grid_params(grid: GridConfig, workers: int) -> dict[str, Any]:
                 opts.append(f"{name}={value}")
         if col.ortools_gls:
             opts.append("ortools_gls=true")
+        if col.polish:
+            opts.append(f"polish={col.polish}")
+        if col.augment > 1:
+            opts.append(f"augment={col.augment}")
+        if col.refine_time is not None:
+            opts.append(f"refine=pyvrp refine_time={col.refine_time:g}")
         if col.uavs is not None:
             opts.append(f"uavs={','.join(map(str, col.uavs))}")
         if col.tasks is not None:

@@ -75,27 +75,29 @@ def fingerprint(instances: Sequence[Instance]) -> str:
 
 
 def instance_set(grid: GridConfig, v: int, n: int) -> InstanceSet:
-    """The first ``grid.count`` instances of cell (V, N): read from ``grid.instances``
-    (with ``{V}``/``{N}`` filled in) or generated as ``dldrl generate`` would."""
+    """The first ``grid.count_for(N)`` instances of cell (V, N): read from
+    ``grid.instances`` (with ``{V}``/``{N}`` filled in) or generated as ``dldrl
+    generate`` would."""
+    count = grid.count_for(n)
     if grid.instances:
         path = Path(grid.instances.replace("{V}", str(v)).replace("{N}", str(n)))
         loaded = load_instances(path)
-        if len(loaded) < grid.count:
+        if len(loaded) < count:
             raise InputError(
-                f"{path}: holds {len(loaded)} instances, the grid asks for count = {grid.count}"
+                f"{path}: holds {len(loaded)} instances, the grid asks for count = {count}"
             )
-        insts = loaded[: grid.count]
+        insts = loaded[:count]
         for inst in insts:
             if inst.n_uavs != v or inst.n_tasks != n:
                 raise InputError(
                     f"{path}: instance {inst.name!r} has V = {inst.n_uavs}, N = {inst.n_tasks}; "
                     f"cell U{v}-N{n} needs V = {v}, N = {n}"
                 )
-        source = f"{path} (first {grid.count})"
+        source = f"{path} (first {count})"
     else:
-        insts = generate_instances(n, v, grid.count, grid.seed, grid.max_distance)
+        insts = generate_instances(n, v, count, grid.seed, grid.max_distance)
         source = (
-            f"dldrl generate --tasks {n} --uavs {v} --count {grid.count} --seed {grid.seed} "
+            f"dldrl generate --tasks {n} --uavs {v} --count {count} --seed {grid.seed} "
             f"--max-distance {grid.max_distance:g}"
         )
     return InstanceSet(v, n, insts, fingerprint(insts), source)

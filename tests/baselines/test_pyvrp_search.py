@@ -42,8 +42,10 @@ def test_scaled_distances_are_the_rounded_up_scaled_lengths():
     points = np.vstack([inst.depot[None], inst.tasks[ids]])
     for i in range(len(points)):
         for j in range(len(points)):
-            expect = 0 if i == j else np.ceil(
-                np.hypot(*(points[i] - points[j])) * DIST_SCALE / inst.max_distance
+            expect = (
+                0
+                if i == j
+                else np.ceil(np.hypot(*(points[i] - points[j])) * DIST_SCALE / inst.max_distance)
             )
             assert got[i, j] == expect
 
