@@ -271,17 +271,22 @@ def solve_dldrl(
         b, n = batch.size, batch.coords.shape[1] - 1
         order = task_orders(b, a, n, generator) if a > N_SYMMETRIES else None
         aug = _augmented(batch, a, None if order is None else order.to(device))
-        with torch.no_grad(), inference_autocast(prec, device):
-            alloc = upper(aug.coords, "sample" if k > 1 else "greedy", k, generator)
-            routed = _route_rows(
-                lower,
-                aug,
-                torch.arange(b * a, device=device).repeat_interleave(k),
-                alloc.uav.reshape(b * a * k, n),
-                v,
-                layout,
-                dedupe,
-            )
+        with torch.inference_mode():
+            with inference_autocast(prec, device):
+                tasks = upper.encode(aug.coords)[:, 1:]
+            # The upper decoder's N small sequential steps stay in fp32 (bf16 only
+            # adds casts there); the encoders and the lower decoder are the big matmuls.
+            alloc = upper.allocate(tasks.float(), "sample" if k > 1 else "greedy", k, generator)
+            with inference_autocast(prec, device):
+                routed = _route_rows(
+                    lower,
+                    aug,
+                    torch.arange(b * a, device=device).repeat_interleave(k),
+                    alloc.uav.reshape(b * a * k, n),
+                    v,
+                    layout,
+                    dedupe,
+                )
         # Candidates of each instance, best reward first (ties: lowest copy, sample).
         ranked = torch.sort(routed.reward.view(b, a * k), dim=1, descending=True, stable=True)
         found = [

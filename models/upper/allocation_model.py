@@ -19,7 +19,7 @@ V is fixed at construction; N is free, so a model trained at N=80 solves N=1000.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import torch
 from torch import Tensor, nn
@@ -107,25 +107,42 @@ class AllocationPolicy(nn.Module):
         bs, n, d = tasks.shape
         v = self.n_uavs
         task_term = self._task_term(tasks)
-        # Running max per UAV; -inf until the UAV receives a task, read as zeros.
-        pooled = tasks.new_full((bs, v, d), float("-inf"))
-        has_task = torch.zeros(bs, v, 1, dtype=torch.bool, device=tasks.device)
-        rows = torch.arange(bs, device=tasks.device)
-        uav = torch.zeros(bs, n, dtype=torch.long, device=tasks.device)
-        logp_chosen = tasks.new_zeros(bs, n, dtype=torch.promote_types(tasks.dtype, torch.float32))
+        # Each UAV's context: the running max of its tasks, zeros until its first one.
+        # Updated in place at the chosen UAV only (max is exact, so this equals a
+        # max-pool over the allocated tasks); few ops per step keep the N sequential
+        # steps cheap at N=1000.
+        context = tasks.new_zeros(bs * v, d)  # row b*V + u: UAV u of row b
+        has_task = torch.zeros(bs * v, 1, dtype=torch.bool, device=tasks.device)
+        first = torch.arange(bs, device=tasks.device) * v
+        # The layers of _contexts_to_logp as plain functions (the same ops), without
+        # the per-call module overhead that dominates N small steps.
+        f = nn.functional
+        proj = self.project_subsets
+        ff1, ff2 = cast(nn.Linear, self.subset_ff[0]), cast(nn.Linear, self.subset_ff[2])
+        w_sub = self.head.weight[:, :d]
+        chosen: list[Tensor] = []
+        logp_chosen: list[Tensor] = []
         for t in range(n):
-            context = torch.where(has_task, pooled, torch.zeros_like(pooled)).reshape(bs, v * d)
-            logp = self._contexts_to_logp(context, task_term[:, t])
+            hidden = f.linear(context.view(bs, v * d), proj.weight, proj.bias)
+            hidden = f.linear(f.relu(f.linear(hidden, ff1.weight, ff1.bias)), ff2.weight, ff2.bias)
+            logits = (f.linear(hidden, w_sub) + task_term[:, t]).float()
+            logp = torch.log_softmax(logits, dim=-1)
             if decode == "greedy":
                 a = logp.argmax(dim=-1)
             else:
                 a = torch.multinomial(logp.exp(), 1, generator=generator).squeeze(1)
-            uav[:, t] = a
-            logp_chosen[:, t] = logp[rows, a]
-            onehot = nn.functional.one_hot(a, v).bool()[..., None]  # [BS, V, 1]
-            pooled = torch.where(onehot, torch.maximum(pooled, tasks[:, t, None, :]), pooled)
-            has_task = has_task | onehot
-        return uav, logp_chosen
+            chosen.append(a)
+            logp_chosen.append(logp.gather(1, a[:, None]).squeeze(1))
+            at = first + a
+            task = tasks[:, t]
+            mine = context.index_select(0, at)
+            had = has_task.index_select(0, at)
+            context.index_copy_(0, at, torch.where(had, torch.maximum(mine, task), task))
+            has_task.index_fill_(0, at, True)
+        if n == 0:
+            dtype = torch.promote_types(tasks.dtype, torch.float32)
+            return tasks.new_zeros(bs, 0, dtype=torch.long), tasks.new_zeros(bs, 0, dtype=dtype)
+        return torch.stack(chosen, dim=1), torch.stack(logp_chosen, dim=1)
 
     def score(self, tasks: Tensor, uav: Tensor) -> Tensor:
         """Log p of every step of a given allocation, all steps at once.
@@ -165,9 +182,25 @@ class AllocationPolicy(nn.Module):
             raise ValueError(f"decode must be 'greedy' or 'sample', got {decode!r}")
         if samples < 1:
             raise ValueError("samples must be >= 1")
-        b, n1, _ = coords.shape
-        n = n1 - 1
-        tasks = self.encode(coords)[:, 1:]  # [B, N, d]
+        return self.allocate(self.encode(coords)[:, 1:], decode, samples, generator)
+
+    def allocate(
+        self,
+        tasks: Tensor,
+        decode: Decode = "greedy",
+        samples: int = 1,
+        generator: torch.Generator | None = None,
+    ) -> Allocation:
+        """:meth:`forward` from the encoded tasks [B, N, d] (the depot row dropped).
+
+        Lets a caller run the encoder in another precision than the sequential
+        decoder, whose small per-step matmuls gain nothing from bf16.
+        """
+        if decode not in ("greedy", "sample"):
+            raise ValueError(f"decode must be 'greedy' or 'sample', got {decode!r}")
+        if samples < 1:
+            raise ValueError("samples must be >= 1")
+        b, n, _ = tasks.shape
         if samples > 1:
             tasks = tasks.repeat_interleave(samples, dim=0)
         with torch.no_grad():
