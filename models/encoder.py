@@ -44,6 +44,15 @@ class MaskedBatchNorm(nn.Module):
         flat = x.reshape(b * n, d)
         if node_valid is None:
             return self._norm(flat).view(b, n, d)
+        if not self.training:
+            # Running statistics make the norm per element: normalise every row and
+            # zero the padding, bit for bit what the gather-normalise-scatter gives,
+            # without its index copies (a tenth of the lower encoder at N = 1000).
+            bn = self.bn
+            out = F.batch_norm(
+                flat, bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0, bn.eps
+            )
+            return out.view(b, n, d) * node_valid[..., None]
         idx = node_valid.reshape(-1).nonzero().squeeze(1)
         normed = self._norm(flat.index_select(0, idx))
         return flat.new_zeros(flat.shape).index_copy(0, idx, normed).view(b, n, d)

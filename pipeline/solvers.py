@@ -23,6 +23,7 @@ import torch
 from baselines.milp import DEFAULT_MAX_TASKS as MILP_MAX_TASKS
 from baselines.milp import DEFAULT_TIME_LIMIT as MILP_TIME_LIMIT
 from models.lower.attention_model import AttentionModel
+from models.precision import PRECISIONS
 from models.problem.instance import InputError, Instance, Solution
 
 #: Samples per instance with decode "sampling" when ``samples`` is 0 (the paper's).
@@ -48,7 +49,9 @@ class SolveOptions:
 
     ``samples = 0`` means the method's default (:data:`DEFAULT_SAMPLES`);
     ``time_limit = None`` the method's own (PyVRP 1 s, MILP 60 s, OR-Tools descent
-    none). ``augment = K`` decodes K symmetric copies of every instance and keeps the
+    none). ``precision`` is the learned methods' inference precision ("auto": bf16
+    where the hardware has fast bf16 matmuls, see :mod:`models.precision`).
+    ``augment = K`` decodes K symmetric copies of every instance and keeps the
     best. ``polish`` names a local search run on every solution (None: none);
     ``refine = "pyvrp"`` then warm-starts PyVRP from it for ``refine_time`` seconds.
     """
@@ -65,6 +68,7 @@ class SolveOptions:
     ortools_gls: bool = False
     milp_max_tasks: int = MILP_MAX_TASKS
     device: str = "cpu"
+    precision: str = "auto"
     augment: int = 1
     polish: str | None = None
     polish_time_limit: float = 1.0
@@ -76,6 +80,10 @@ class SolveOptions:
             raise InputError(f"unknown method {self.method!r}; known: {', '.join(sorted(METHODS))}")
         if self.method in MODEL_METHODS and not self.model:
             raise InputError(f"method {self.method} needs a model (a checkpoint or models:/ URI)")
+        if self.precision not in PRECISIONS:
+            raise InputError(
+                f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}"
+            )
         if self.decode not in ("greedy", "sampling"):
             raise InputError(f"decode must be 'greedy' or 'sampling', got {self.decode!r}")
         for name, low in (("samples", 0), ("batch_size", 1), ("seed", 0), ("augment", 1)):
@@ -195,6 +203,7 @@ def _solve_dldrl(
         layout,
         method=options.method,
         augment=options.augment,
+        precision=options.precision,
     )
 
 

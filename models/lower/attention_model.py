@@ -24,6 +24,12 @@ from models.lower.subproblems import SubproblemBatch
 
 Decode = Literal["greedy", "sample"]
 
+#: Nodes (subsets x width) per encoder call in eval mode. At N = 1000 with 128
+#: samples (512 subsets of 288 nodes) the encoder took 1.44 s in one call and 0.81 s
+#: in pieces of 28 subsets (bf16, 2 cores); decoding stays one batch, where fewer,
+#: larger steps win.
+ENCODE_CHUNK_NODES = 8192
+
 
 @dataclass(frozen=True)
 class LowerModelConfig:
@@ -88,7 +94,24 @@ class AttentionModel(nn.Module):
 
     # -- encoder ---------------------------------------------------------------
     def encode(self, batch: SubproblemBatch) -> Tensor:
-        """Returns node embeddings [B, n+1, d]; padded rows are zero."""
+        """Returns node embeddings [B, n+1, d]; padded rows are zero.
+
+        In eval mode a large batch is encoded in pieces of about
+        :data:`ENCODE_CHUNK_NODES` nodes, whose activations stay in the CPU's caches
+        (batch norm then uses its running statistics, so every subset's embedding is
+        its own and the pieces change nothing). In training mode batch norm's
+        statistics span the whole batch, so it is encoded at once.
+        """
+        rows, width = batch.coords.shape[:2]
+        per = max(1, ENCODE_CHUNK_NODES // max(1, width))
+        if self.training or rows <= per:
+            return self._encode(batch)
+        dev = batch.coords.device
+        starts = range(0, rows, per)
+        parts = [torch.arange(a, min(a + per, rows), device=dev) for a in starts]
+        return torch.cat([self._encode(batch.index(part)) for part in parts])
+
+    def _encode(self, batch: SubproblemBatch) -> Tensor:
         coords = batch.coords.to(torch.float32)
         depot = self.embed_depot(coords[:, :1])
         tasks = self.embed_task(torch.cat([coords[:, 1:], batch.prizes[:, 1:, None]], dim=-1))

@@ -10,6 +10,7 @@ from baselines.milp import DEFAULT_MAX_TASKS as MILP_MAX_TASKS
 from baselines.milp import DEFAULT_TIME_LIMIT as MILP_TIME_LIMIT
 from models.problem.instance import InputError, label_routes
 from models.problem.io import load_instances, save_solutions
+from models.precision import PRECISIONS
 from pipeline.commands.argtypes import int_at_least, positive_float
 from pipeline.config import require_device
 from pipeline.solvers import METHODS, MODEL_METHODS, POLISHERS, REFINERS, SolveOptions, solve
@@ -84,6 +85,14 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     )
     p.add_argument("--device", default="cpu", help="cpu or cuda[:k]")
     p.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="auto",
+        help="dl-drl, dl-drl-i: inference precision; auto (default) is bf16 on CPUs with "
+        "AMX or AVX512-BF16 and on CUDA devices with bf16, else fp32 (lengths and "
+        "feasibility are float64 either way)",
+    )
+    p.add_argument(
         "--polish",
         nargs="?",
         const=DEFAULT_POLISH,
@@ -145,6 +154,7 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
         ortools_gls=args.ortools_gls,
         milp_max_tasks=args.milp_max_tasks,
         device=args.device,
+        precision=args.precision,
         augment=args.augment,
         polish=args.polish,
         polish_time_limit=args.polish_time_limit,

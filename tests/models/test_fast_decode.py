@@ -121,3 +121,53 @@ def test_dedupe_gives_the_same_solutions_and_routes_fewer_rows(models, monkeypat
     assert runs[True][0] == runs[False][0]
     assert runs[False][1] == 16 * len(insts)
     assert runs[True][1] < runs[False][1]  # the 4-task instances repeat allocations
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_eval_encoder_in_pieces_equals_one_call(seed, monkeypatch):
+    """Eval batch norm is per element, so pieces (and the gather-free norm) change nothing."""
+    import models.lower.attention_model as am
+    from models.lower.subproblems import SubproblemBatch
+
+    torch.manual_seed(seed)
+    model = AttentionModel(LowerModelConfig(embed_dim=32, n_heads=4, n_layers=2, ff_hidden=64))
+    # Running statistics that are not the identity, as in a trained model.
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm1d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+    model.eval()
+    rows, width = 10, 7
+    valid = torch.rand(rows, width) < 0.7
+    valid[:, 0] = True
+    batch = SubproblemBatch(
+        coords=torch.rand(rows, width, 2, dtype=torch.float64),
+        prizes=torch.rand(rows, width) * valid,
+        node_valid=valid,
+        choosable=valid & (torch.arange(width) > 0),
+        max_length=torch.full((rows,), 2.0, dtype=torch.float64),
+        task_ids=torch.arange(width - 1).repeat(rows, 1),
+    )
+    with torch.no_grad():
+        whole = model.encode(batch)
+        monkeypatch.setattr(am, "ENCODE_CHUNK_NODES", 3 * width)  # pieces of 3 subsets
+        pieces = model.encode(batch)
+    torch.testing.assert_close(pieces, whole, rtol=0, atol=1e-6)
+    assert torch.all(whole[~valid] == 0)  # padding stays zero
+
+
+def test_eval_masked_batch_norm_equals_normalising_the_valid_rows_only():
+    from models.encoder import MaskedBatchNorm
+
+    torch.manual_seed(3)
+    bn = MaskedBatchNorm(8)
+    bn.bn.running_mean.uniform_(-1, 1)
+    bn.bn.running_var.uniform_(0.5, 2)
+    bn.eval()
+    x = torch.randn(4, 6, 8)
+    valid = torch.rand(4, 6) < 0.6
+    with torch.no_grad():
+        got = bn(x, valid)
+        rows = bn.bn(x[valid])  # the valid rows alone, in eval mode
+    assert torch.equal(got[valid], rows)
+    assert torch.all(got[~valid] == 0)

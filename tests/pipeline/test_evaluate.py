@@ -170,6 +170,31 @@ def test_dldrl_i_takes_only_independent_checkpoints(checkpoints, tmp_path):
         assert all(r.feasible for r in check_all(load_instances(inst), sols))
 
 
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_solve_augmented_then_refined_from_the_command_line(checkpoints, tmp_path, precision):
+    """--augment 8 is never worse than greedy; --refine never loses a task; both checked."""
+    insts = generate_instances(12, 2, 4, 6)
+    inst = tmp_path / "inst.json"
+    save_instances(inst, insts)
+    base = ["solve", str(inst), "--method", "dl-drl", "--model", str(checkpoints["its"])]
+    base += ["--precision", precision]
+    got = {}
+    for name, extra in (
+        ("greedy", []),
+        ("aug", ["--augment", "8"]),
+        ("refined", ["--augment", "8", "--refine", "pyvrp", "--refine-time", "0.05"]),
+    ):
+        out = tmp_path / f"{name}.json"
+        code, _, err = _run([*base, *extra, "--out", str(out)])
+        assert code == 0, err
+        got[name] = load_solutions(out)
+        assert all(r.feasible for r in check_all(insts, got[name]))
+    assert {s.method for s in got["aug"]} == {"dl-drl-aug8"}
+    assert {s.method for s in got["refined"]} == {"dl-drl-aug8 → PyVRP 0.05 s"}
+    for g, a, r in zip(got["greedy"], got["aug"], got["refined"], strict=True):
+        assert g.objective <= a.objective <= r.objective
+
+
 GRID = """\
 title = "learned"
 uavs = [2]
