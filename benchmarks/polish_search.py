@@ -64,7 +64,8 @@ def main() -> None:
         base = statistics.fmean(s.objective for s in starts)
         ins, t_ins = _timed(insts, starts, lambda i, s: polish(i, s, 1.0))
         ls, t_ls = _timed(insts, starts, pyvrp_local_search)
-        ils, t_ils = _timed(insts, starts, lambda i, s: refine_pyvrp(i, s, t_ins))
+        budget = t_ins
+        ils, t_ils = _timed(insts, starts, lambda i, s, t=budget: refine_pyvrp(i, s, t))
         print(
             f"| {n} | {base:.2f} | {ins:.2f} | {t_ins:.3f} s | {ls:.2f} | {t_ls:.3f} s | "
             f"{ils:.2f} ({t_ils:.3f} s) |",
