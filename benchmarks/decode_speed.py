@@ -12,18 +12,24 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 import numpy as np
 import torch
 
 from models.dldrl import solve_dldrl
+from models.lower.attention_model import AttentionModel
+from models.lower.subproblems import Layout
 from models.problem.checker import check_all
 from models.problem.generate import generate_instances
 from models.problem.instance import Instance, Solution
+from models.upper.allocation_model import AllocationPolicy
 from pipeline.local_its import load_dldrl_models
 
+Models = tuple[AllocationPolicy, AttentionModel, Layout]
 
-def _solve(models, insts: list[Instance], **kw) -> tuple[list[Solution], float]:
+
+def _solve(models: Models, insts: list[Instance], **kw: Any) -> tuple[list[Solution], float]:
     upper, lower, layout = models
     t0 = time.perf_counter()
     sols = solve_dldrl(upper, lower, insts, layout=layout, **kw)

@@ -18,6 +18,7 @@ nothing else on the machine. Prints a Markdown table::
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import time
 from collections.abc import Callable
@@ -47,6 +48,10 @@ def _timed(
     return statistics.fmean(objs), statistics.fmean(times)
 
 
+def _ils(inst: Instance, start: Solution, time_limit: float) -> Solution:
+    return refine_pyvrp(inst, start, time_limit)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[80, 200, 500, 1000])
@@ -64,8 +69,7 @@ def main() -> None:
         base = statistics.fmean(s.objective for s in starts)
         ins, t_ins = _timed(insts, starts, lambda i, s: polish(i, s, 1.0))
         ls, t_ls = _timed(insts, starts, pyvrp_local_search)
-        budget = t_ins
-        ils, t_ils = _timed(insts, starts, lambda i, s, t=budget: refine_pyvrp(i, s, t))
+        ils, t_ils = _timed(insts, starts, functools.partial(_ils, time_limit=t_ins))
         print(
             f"| {n} | {base:.2f} | {ins:.2f} | {t_ins:.3f} s | {ls:.2f} | {t_ls:.3f} s | "
             f"{ils:.2f} ({t_ils:.3f} s) |",
