@@ -1,13 +1,16 @@
-"""Polish: our insertion search against PyVRP's local search and a short ILS, same start.
+"""Polish: PyVRP's local search against a short warm-started ILS, from the same start.
 
-Every instance starts from the same DL-DRL greedy solution. Three searches improve
+Every instance starts from the same DL-DRL greedy solution. Two searches improve
 it, each never losing a task:
 
-* ``insertion``: ``baselines/polish.py`` (2-opt, or-opt, insertion; 1 s cap);
-* ``pyvrp-ls``: one exhaustive pass of PyVRP's local search (no perturbation);
-* ``ils``: PyVRP's iterated local search warm-started from the start (``--refine
-  pyvrp``) with a budget equal to the insertion polish's own mean time, so that the
-  two compare at equal time.
+* ``pyvrp-ls`` (``--polish``): one exhaustive pass of PyVRP's local search (no
+  perturbation);
+* ``ils`` (``--refine pyvrp``): PyVRP's iterated local search warm-started from the
+  start, with a budget equal to the local search's own mean time, so that the two
+  compare at equal time.
+
+The hand-written insertion polish these replaced (2-opt, or-opt, insertion) was
+measured by this script at commit 24fddaa; docs/BENCHMARKS.md keeps its figures.
 
 Every objective passes the checker. One process, instances one at a time; run with
 nothing else on the machine. Prints a Markdown table::
@@ -23,7 +26,6 @@ import statistics
 import time
 from collections.abc import Callable
 
-from baselines.polish import polish
 from baselines.pyvrp_solver import pyvrp_local_search, refine_pyvrp
 from models.dldrl import solve_dldrl
 from models.problem.checker import check_solution
@@ -61,18 +63,16 @@ def main() -> None:
     ap.add_argument("--model", default="checkpoints/dldrl-u4-n80.pt")
     args = ap.parse_args()
     upper, lower, layout = load_dldrl_models(args.model)
-    print("| N | start (greedy) | insertion | time | PyVRP LS | time | ILS at insertion's time |")
-    print("|---|---|---|---|---|---|---|")
+    print("| N | start (greedy) | PyVRP LS | time | ILS at the LS's time |")
+    print("|---|---|---|---|---|")
     for n in args.sizes:
         insts = generate_instances(n, args.uavs, args.count, args.seed)
         starts = solve_dldrl(upper, lower, insts, "greedy", 1, 64, None, layout)
         base = statistics.fmean(s.objective for s in starts)
-        ins, t_ins = _timed(insts, starts, lambda i, s: polish(i, s, 1.0))
         ls, t_ls = _timed(insts, starts, pyvrp_local_search)
-        ils, t_ils = _timed(insts, starts, functools.partial(_ils, time_limit=t_ins))
+        ils, t_ils = _timed(insts, starts, functools.partial(_ils, time_limit=t_ls))
         print(
-            f"| {n} | {base:.2f} | {ins:.2f} | {t_ins:.3f} s | {ls:.2f} | {t_ls:.3f} s | "
-            f"{ils:.2f} ({t_ils:.3f} s) |",
+            f"| {n} | {base:.2f} | {ls:.2f} | {t_ls:.3f} s | {ils:.2f} ({t_ils:.3f} s) |",
             flush=True,
         )
 

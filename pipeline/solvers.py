@@ -38,10 +38,6 @@ AUGMENT_METHODS = frozenset({"dl-drl", "dl-drl-i"})
 #: Searches that ``refine`` may name.
 REFINERS = ("pyvrp",)
 
-#: Local searches that ``polish`` may name: ours (2-opt, or-opt, insertion) or one
-#: exhaustive pass of PyVRP's local search.
-POLISHERS = ("insertion", "pyvrp-ls")
-
 
 @dataclass(frozen=True)
 class SolveOptions:
@@ -52,8 +48,8 @@ class SolveOptions:
     none). ``precision`` is the learned methods' inference precision ("auto": bf16
     where the hardware has fast bf16 matmuls, see :mod:`models.precision`).
     ``augment = K`` decodes K symmetric copies of every instance and keeps the
-    best. ``polish`` names a local search run on every solution (None: none);
-    ``refine = "pyvrp"`` then warm-starts PyVRP from it for ``refine_time`` seconds.
+    best. ``polish`` runs one exhaustive pass of PyVRP's local search on every
+    solution; ``refine = "pyvrp"`` then warm-starts PyVRP from it for ``refine_time`` seconds.
     """
 
     method: str
@@ -70,8 +66,7 @@ class SolveOptions:
     device: str = "cpu"
     precision: str = "auto"
     augment: int = 1
-    polish: str | None = None
-    polish_time_limit: float = 1.0
+    polish: bool = False
     refine: str | None = None
     refine_time: float = 1.0
 
@@ -94,7 +89,7 @@ class SolveOptions:
             raise InputError(
                 f"augment applies to {', '.join(sorted(AUGMENT_METHODS))}, not {self.method}"
             )
-        for name in ("time_limit", "polish_time_limit", "refine_time"):
+        for name in ("time_limit", "refine_time"):
             value = getattr(self, name)
             if value is None and name == "time_limit":
                 continue
@@ -102,8 +97,6 @@ class SolveOptions:
                 raise InputError(f"{name} must be a number > 0, got {value!r}")
         if self.ortools_gls and self.method != "ortools":
             raise InputError("ortools_gls applies to method 'ortools' only")
-        if self.polish is not None and self.polish not in POLISHERS:
-            raise InputError(f"polish must be one of {', '.join(POLISHERS)}, got {self.polish!r}")
         if self.refine is not None and self.refine not in REFINERS:
             raise InputError(f"refine must be one of {', '.join(REFINERS)}, got {self.refine!r}")
 
@@ -288,11 +281,7 @@ def resolved(options: SolveOptions) -> SolveOptions:
 
 def post_search(instance: Instance, solution: Solution, options: SolveOptions) -> Solution:
     """``solution`` after the polish and the refinement that ``options`` ask for."""
-    if options.polish == "insertion":
-        from baselines.polish import polish
-
-        solution = polish(instance, solution, options.polish_time_limit)
-    elif options.polish == "pyvrp-ls":
+    if options.polish:
         from baselines.pyvrp_solver import pyvrp_local_search
 
         solution = pyvrp_local_search(instance, solution, seed=options.seed)
@@ -307,6 +296,6 @@ def solve(instances: list[Instance], options: SolveOptions) -> list[Solution]:
     """Solve ``instances`` with ``options.method``, then polish and refine each solution."""
     options = resolved(options)
     solutions = METHODS[options.method](instances, options)
-    if options.polish is None and options.refine is None:
+    if not options.polish and options.refine is None:
         return solutions
     return [post_search(i, s, options) for i, s in zip(instances, solutions, strict=True)]

@@ -13,12 +13,9 @@ from models.problem.instance import InputError, label_routes
 from models.problem.io import load_instances, save_solutions
 from pipeline.commands.argtypes import int_at_least, positive_float
 from pipeline.config import require_device
-from pipeline.solvers import METHODS, MODEL_METHODS, POLISHERS, REFINERS, SolveOptions, solve
+from pipeline.solvers import METHODS, MODEL_METHODS, REFINERS, SolveOptions, solve
 
 log = logging.getLogger(__name__)
-
-#: What ``--polish`` without a value runs.
-DEFAULT_POLISH = "insertion"
 
 
 def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -94,21 +91,10 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     )
     p.add_argument(
         "--polish",
-        nargs="?",
-        const=DEFAULT_POLISH,
-        choices=POLISHERS,
-        metavar="SEARCH",
-        help="post-process every solution with a local search that never loses a task: "
-        "'insertion' (2-opt/or-opt each route, then insert unvisited tasks that fit; "
-        f"the default of a bare --polish: {DEFAULT_POLISH}) or 'pyvrp-ls' (one exhaustive "
-        "pass of PyVRP's local search); its time is added to time_s",
-    )
-    p.add_argument(
-        "--polish-time-limit",
-        type=positive_float,
-        default=1.0,
-        metavar="SECONDS",
-        help="insertion polish: time cap per instance (default 1)",
+        action="store_true",
+        help="post-process every solution with one exhaustive pass of PyVRP's local search "
+        "(node and route operators, no perturbation; never loses a task; label gets "
+        "' + PyVRP LS', its time is added to time_s)",
     )
     p.add_argument(
         "--augment",
@@ -157,7 +143,6 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
         precision=args.precision,
         augment=args.augment,
         polish=args.polish,
-        polish_time_limit=args.polish_time_limit,
         refine=args.refine,
         refine_time=args.refine_time,
     )
@@ -173,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
     save_solutions(args.out, solutions)
     total = sum(s.time_s for s in solutions)
     mean = sum(s.objective for s in solutions) / max(len(solutions), 1)
-    label = args.method + (f"+polish ({args.polish})" if args.polish else "")
+    label = args.method + (" + PyVRP LS" if args.polish else "")
     if args.refine:
         label += f" → {args.refine} {args.refine_time:g} s"
     print(

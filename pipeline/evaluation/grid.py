@@ -25,11 +25,11 @@ Other method keys: ``samples`` (0: the paper's default), ``time_limit`` (seconds
 number or a list), ``seed``, ``ortools_gls``, ``milp_max_tasks``, ``batch_size``,
 ``uavs`` / ``tasks`` (run this method only on those V / N), ``count`` (run it on the
 first ``count`` instances only, as the paper ran Gurobi on 30 of 500), ``polish``
-(true or "insertion": run ``dldrl solve --polish`` on every solution, label "+ polish";
-"pyvrp-ls": one pass of PyVRP's local search, label "+ PyVRP LS"; the time includes
-it), ``augment`` (K: ``dldrl solve --augment K``), ``refine = "pyvrp"`` with
-``refine_time`` (seconds, a number or a list: ``dldrl solve --refine pyvrp
---refine-time S``, label "→ PyVRP S s", the time includes the method's).
+(true: ``dldrl solve --polish``, one pass of PyVRP's local search on every solution,
+label "+ PyVRP LS", the time includes it), ``augment`` (K: ``dldrl solve --augment
+K``), ``refine = "pyvrp"`` with ``refine_time`` (seconds, a number or a list:
+``dldrl solve --refine pyvrp --refine-time S``, label "→ PyVRP S s", the time
+includes the method's).
 
 A *column* is one method with one setting of every option; a *cell* is one column on
 one (V, N) instance set. Unknown keys, unknown methods, bad V or N and a MILP column
@@ -46,13 +46,13 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.config import DEVICE_PATTERN, ConfigError, from_dict
-from pipeline.solvers import AUGMENT_METHODS, METHODS, MODEL_METHODS, POLISHERS, SolveOptions
+from pipeline.solvers import AUGMENT_METHODS, METHODS, MODEL_METHODS, SolveOptions
 
 #: Methods that run one instance at a time and may spread over a process pool.
 CLASSICAL = frozenset({"ortools", "pyvrp", "kmeans-vnd", "milp"})
 
-#: Label suffix of each polish.
-POLISH_LABEL = {"insertion": " + polish", "pyvrp-ls": " + PyVRP LS"}
+#: Label suffix of a polished column.
+POLISH_LABEL = " + PyVRP LS"
 
 #: The paper's names of the methods, for default column labels.
 DISPLAY = {
@@ -112,7 +112,7 @@ class MethodEntry:
     tasks: Any = None
     count: int = 0
     train_n: int = 0
-    polish: Any = False
+    polish: bool = False
     augment: int = 1
     refine: str = ""
     refine_time: Any = 1.0
@@ -142,7 +142,6 @@ class MethodEntry:
         object.__setattr__(
             self, "time_limit", tuple(None if t is None else float(t) for t in limits)
         )
-        object.__setattr__(self, "polish", _polish_name(self.polish))
         if self.refine not in ("", "pyvrp"):
             raise ValueError(f"refine must be 'pyvrp' (or left out), got {self.refine!r}")
         refine_times = (
@@ -200,7 +199,7 @@ class MethodEntry:
                         parts.append(f"aug {self.augment}")
                     label = f"{base} ({', '.join(parts)})" if parts else base
                     if self.polish:
-                        label += POLISH_LABEL[self.polish]
+                        label += POLISH_LABEL
                     # The frontier draws one line per entry and setting, across budgets.
                     series = label if len(self.time_limit) == 1 else base
                     if refine_time is not None:
@@ -223,26 +222,13 @@ class MethodEntry:
                             tasks=self.tasks,
                             count=self.count,
                             train_n=self.train_n,
-                            polish=self.polish or None,
+                            polish=self.polish,
                             augment=self.augment,
                             refine_time=refine_time,
                             series=series,
                         )
                     )
         return out
-
-
-def _polish_name(value: Any) -> str:
-    """A grid's ``polish`` as a polisher name ("" for none)."""
-    if value is False or value == "":
-        return ""
-    if value is True:
-        return "insertion"
-    if value not in POLISHERS:
-        raise ValueError(
-            f"polish must be true, false or one of {', '.join(POLISHERS)}, got {value!r}"
-        )
-    return str(value)
 
 
 @dataclass(frozen=True)
@@ -264,7 +250,7 @@ class Column:
     tasks: tuple[int, ...] | None
     count: int
     train_n: int
-    polish: str | None = None
+    polish: bool = False
     augment: int = 1
     refine_time: float | None = None  # None: no refinement
     series: str = ""  # the frontier's line: this entry across its budgets
@@ -291,7 +277,8 @@ class Column:
         # The newer keys only when set, so the cache keys of plain cells stay as they were.
         extra: dict[str, Any] = {}
         if self.polish:
-            extra["polish"] = True if self.polish == "insertion" else self.polish
+            # Not True: that key meant the earlier insertion polish, whose cells differ.
+            extra["polish"] = "pyvrp-ls"
         if self.augment > 1:
             extra["augment"] = self.augment
         if self.refine_time is not None:

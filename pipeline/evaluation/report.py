@@ -310,7 +310,7 @@ def grid_params(grid: GridConfig, workers: int) -> dict[str, Any]:
         if col.ortools_gls:
             opts.append("ortools_gls=true")
         if col.polish:
-            opts.append(f"polish={col.polish}")
+            opts.append("polish=pyvrp-ls")
         if col.augment > 1:
             opts.append(f"augment={col.augment}")
         if col.refine_time is not None:

@@ -237,7 +237,7 @@ def solve_batch(
 
     options = column.options(v, n, device)
     if not search:
-        options = dataclasses.replace(options, polish=None, refine=None)
+        options = dataclasses.replace(options, polish=False, refine=None)
     return solve(instances, options)
 
 

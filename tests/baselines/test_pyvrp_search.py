@@ -1,5 +1,5 @@
 """PyVRP as a search behind any method: ``refine_pyvrp``, ``pyvrp_local_search``, the
-problem build, and ``dldrl solve --refine pyvrp`` / ``--polish pyvrp-ls`` end to end.
+problem build, and ``dldrl solve --refine pyvrp`` / ``--polish`` end to end.
 
 The real PyVRP runs every time; the hand-worked instance is the three-task one of
 ``test_milp.py`` (V = 2, D = 4): the optimum is {a, b} and {c}, 3 tasks.
@@ -122,8 +122,8 @@ def _run(argv: list[str]) -> tuple[int, str, str]:
     ("extra", "suffix"),
     [
         (["--refine", "pyvrp", "--refine-time", "0.1"], " → PyVRP 0.1 s"),
-        (["--polish", "pyvrp-ls"], " + PyVRP LS"),
-        (["--polish", "--refine", "pyvrp", "--refine-time", "0.1"], "+polish → PyVRP 0.1 s"),
+        (["--polish"], " + PyVRP LS"),
+        (["--polish", "--refine", "pyvrp", "--refine-time", "0.1"], " + PyVRP LS → PyVRP 0.1 s"),
     ],
 )
 def test_cli_search_after_a_method_then_check(tmp_path, extra, suffix):
@@ -149,7 +149,7 @@ def test_cli_search_after_a_method_then_check(tmp_path, extra, suffix):
     [
         (["--refine", "ortools"], "invalid choice: 'ortools'"),
         (["--refine", "pyvrp", "--refine-time", "0"], "must be finite and > 0"),
-        (["--polish", "2opt"], "invalid choice: '2opt'"),
+        (["--precision", "fp16"], "invalid choice: 'fp16'"),
         (["--augment", "8"], "augment applies to dl-drl, dl-drl-i, not kmeans-vnd"),
     ],
 )

@@ -335,12 +335,12 @@ def test_a_polish_column_improves_every_solution_of_the_unpolished_one(checkpoin
     code, _, err = _run(argv)
     assert code == 0, err
     cells = {c["column"]: c for c in _read_csv(out / "cells.csv")}
-    assert set(cells) == {"dl-drl-greedy", "dl-drl-greedy-polish"}
-    assert "| U2 | DL-DRL (Greedy) + polish |" in (out / "table.md").read_text()
+    assert set(cells) == {"dl-drl-greedy", "dl-drl-greedy-pyvrp-ls"}
+    assert "| U2 | DL-DRL (Greedy) + PyVRP LS |" in (out / "table.md").read_text()
     insts = generate_instances(12, 2, 4, 1234)
     plain = load_solutions(out / "solutions" / "u2-n12-dl-drl-greedy.jsonl")
-    polished = load_solutions(out / "solutions" / "u2-n12-dl-drl-greedy-polish.jsonl")
-    assert {s.method for s in polished} == {"dl-drl+polish"}
+    polished = load_solutions(out / "solutions" / "u2-n12-dl-drl-greedy-pyvrp-ls.jsonl")
+    assert {s.method for s in polished} == {"dl-drl + PyVRP LS"}
     before, after = check_all(insts, plain), check_all(insts, polished)
     assert all(r.feasible for r in before + after)
     # Polish starts from the very solution of the plain column and never loses a task;
@@ -355,7 +355,7 @@ def test_polish_must_be_a_boolean(tmp_path):
         tmp_path, 'tasks = [10]\n[[methods]]\nmethod = "ortools"\npolish = "yes"\n'
     )
     assert code == 2
-    assert "methods[0] (ortools): polish must be true, false or one of" in err
+    assert "methods[0] (ortools).polish: must be true or false, got 'yes'" in err
 
 
 REFINE_GRID = """\
@@ -377,7 +377,7 @@ refine_time = [0.05, 0.1]
 
 [[methods]]
 method = "kmeans-vnd"
-polish = "pyvrp-ls"
+polish = true
 """
 
 
