@@ -96,7 +96,7 @@ def warm_against_cold(grid: GridConfig, run: GridRun) -> list[tuple[int, int, Po
 
 def frontier_markdown(grid: GridConfig, run: GridRun) -> str:
     """Per (V, N): every point by time, front marked; then warm against cold."""
-    lines = [f"# {grid.title or grid.name}: time–quality frontier", ""]
+    lines = [f"# Time–quality frontier: {grid.title or grid.name}", ""]
     for (v, n), points in sorted(points_by_cell(grid, run).items()):
         front = pareto(points)
         lines += [
@@ -136,7 +136,7 @@ def plot_frontier(grid: GridConfig, run: GridRun, out: Path) -> list[Path]:
 
     paths = []
     for (v, n), points in sorted(points_by_cell(grid, run).items()):
-        fig, ax = plt.subplots(figsize=(8.0, 5.6))
+        fig, ax = plt.subplots(figsize=(10.0, 5.6))
         by_series: dict[str, list[Point]] = defaultdict(list)
         for p in points:
             by_series[p.series].append(p)
@@ -166,7 +166,8 @@ def plot_frontier(grid: GridConfig, run: GridRun, out: Path) -> list[Path]:
         ax.set_ylabel("Obj. (mean executed tasks)")
         ax.set_title(f"{grid.title or grid.name}\nU{v} N{n}", fontsize=9)
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize="x-small", loc="lower right")
+        # Outside the axes: inside, it hides the slow learned points at the bottom.
+        ax.legend(fontsize="x-small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
         fig.tight_layout()
         path = out / f"frontier-u{v}-n{n}.png"
         path.parent.mkdir(parents=True, exist_ok=True)

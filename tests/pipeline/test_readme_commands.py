@@ -1,0 +1,68 @@
+"""The README's command blocks marked ``<!-- readme-test: NAME -->`` run as written.
+
+Each marked block is run line by line by bash in a fresh folder whose ``.venv``
+links to the project's, so ``.venv/bin/dldrl ...`` means what it means in a clone.
+The shipped models are registered first in a private MLflow store (the set-up's
+``dldrl register --shipped``), which ``MLFLOW_TRACKING_URI`` points the commands at.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from models.problem.checker import check_all
+from models.problem.io import load_instances, load_solutions
+from pipeline.cli import main as dldrl
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def readme_block(name: str) -> list[str]:
+    """The commands of the bash block after ``<!-- readme-test: name -->``, with
+    backslash continuations joined."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    match = re.search(
+        rf"<!-- readme-test: {re.escape(name)} -->\s*```bash\n(.*?)```", text, re.DOTALL
+    )
+    assert match is not None, f"README has no block marked readme-test: {name}"
+    joined = match.group(1).replace("\\\n", " ")
+    return [line.strip() for line in joined.splitlines() if line.strip()]
+
+
+@pytest.fixture
+def clone_dir(tmp_path: Path) -> Path:
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / ".venv").symlink_to(Path(sys.prefix))  # the interpreter running the tests
+    return work
+
+
+def test_learned_search_block_runs_as_written(
+    clone_dir: Path, tracking_uri: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("DLDRL_HOME", str(tmp_path / "home"))
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking_uri)
+    assert dldrl(["register", "--shipped"]) == 0
+    env = {**os.environ, "MLFLOW_TRACKING_URI": tracking_uri}
+    commands = readme_block("learned-search")
+    assert any("--refine pyvrp" in c for c in commands)
+    for command in commands:
+        proc = subprocess.run(
+            ["bash", "-c", command], cwd=clone_dir, env=env, capture_output=True, text=True,
+            timeout=300,
+        )  # fmt: skip
+        assert proc.returncode == 0, f"{command}\n{proc.stdout}\n{proc.stderr}"
+        assert "Traceback" not in proc.stderr
+    insts = load_instances(clone_dir / "u4n200.json")
+    refined = load_solutions(clone_dir / "u4n200-refined.json")
+    augmented = load_solutions(clone_dir / "u4n200-aug8-polish.json")
+    assert all(r.feasible for r in check_all(insts, refined) + check_all(insts, augmented))
+    assert {s.method for s in refined} == {"dl-drl → PyVRP 0.5 s"}
+    assert {s.method for s in augmented} == {"dl-drl-aug8 + PyVRP LS"}
+    assert all(s.time_s >= 0.5 for s in refined)  # the method's time plus the budget
