@@ -33,7 +33,7 @@ DEFAULT_SAMPLES = {"dl-drl": 128, "dl-drl-i": 128, "am": 1280, "kmeans-am": 1280
 MODEL_METHODS = frozenset({"am", "dl-drl", "dl-drl-i", "kmeans-am"})
 
 #: Methods whose input the symmetries of the square can augment.
-AUGMENT_METHODS = frozenset({"dl-drl", "dl-drl-i"})
+AUGMENT_METHODS = frozenset({"am", "dl-drl", "dl-drl-i"})
 
 #: Searches that ``refine`` may name.
 REFINERS = ("pyvrp",)
@@ -132,6 +132,7 @@ def _solve_am(instances: list[Instance], options: SolveOptions) -> list[Solution
         options.batch_size,
         options.generator(),
         method="am",
+        augment=options.augment,
     )
 
 

@@ -1,8 +1,9 @@
 """Solve single-UAV instances (orienteering) with the lower attention model alone.
 
 Instances are normalised (one scale factor for coordinates and D), grouped into
-batches of equal task count, decoded greedily or best-of-K by sampling, and mapped
-back to the user's task indices; objective and lengths are recomputed in the
+batches of equal task count, decoded greedily or best-of-K by sampling (and, with
+``augment``, on up to 8 symmetric copies of each instance), and mapped back to the
+user's task indices; objective and lengths are recomputed in the
 original units by the checker's :func:`evaluate_routes`. The time of a batch is
 shared equally by its instances.
 """
@@ -15,10 +16,11 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from models.augment import N_SYMMETRIES, symmetry
 from models.lower.attention_model import AttentionModel, routes_from_actions
-from models.lower.subproblems import Subproblem, pad_subproblems
+from models.lower.subproblems import Subproblem, SubproblemBatch, pad_subproblems
 from models.problem.batching import decode_plan, same_size_chunks
-from models.problem.checker import evaluate_routes
+from models.problem.checker import evaluate_routes, length_limit
 from models.problem.instance import InputError, Instance, Solution
 from models.problem.normalise import normalise
 
@@ -40,6 +42,19 @@ def to_subproblem(instance: Instance) -> Subproblem:
     )
 
 
+def _symmetric_copies(batch: SubproblemBatch, copies: int) -> SubproblemBatch:
+    """``copies`` copies of every subproblem (instance-major), copy k under symmetry k."""
+    rep = batch.index(
+        torch.arange(batch.size, device=batch.coords.device).repeat_interleave(copies)
+    )
+    coords = rep.coords.clone()
+    for k in range(1, copies):
+        coords[k::copies] = symmetry(rep.coords[k::copies], k)
+    return SubproblemBatch(
+        coords, rep.prizes, rep.node_valid, rep.choosable, rep.max_length, rep.task_ids
+    )
+
+
 def solve_single_uav(
     model: AttentionModel,
     instances: Sequence[Instance],
@@ -48,14 +63,26 @@ def solve_single_uav(
     batch_size: int = 256,
     generator: torch.Generator | None = None,
     method: str = "am",
+    augment: int = 1,
 ) -> list[Solution]:
     """Route each single-UAV instance with ``model``.
 
     Args:
         decode: ``greedy`` or ``sampling`` (best of ``samples`` sampled routes).
         batch_size: instances per forward pass; with sampling it is divided by
-            ``samples`` so memory stays bounded.
+            ``samples`` (and by ``augment``) so memory stays bounded.
+        augment: 1-8 symmetric copies of every instance decoded in one batch
+            (:mod:`models.augment`); the best route within D on the original
+            instance is kept, copy 0 being the instance itself. The attention model
+            does not depend on the task order, so task orders add nothing here.
     """
+    if isinstance(augment, bool) or not isinstance(augment, int):
+        raise ValueError(f"augment must be an integer, got {augment!r}")
+    if not 1 <= augment <= N_SYMMETRIES:
+        raise InputError(
+            f"augment for {method} must be 1..{N_SYMMETRIES} (the symmetries of the square; "
+            f"the model does not depend on the task order), got {augment}"
+        )
     for inst in instances:
         if inst.n_uavs != 1:
             raise InputError(
@@ -63,21 +90,39 @@ def solve_single_uav(
                 f"{inst.n_uavs}; use --method dl-drl for several UAVs"
             )
     k, per_batch = decode_plan(decode, samples, batch_size)
+    per_batch = max(1, per_batch // augment)
+    name = method if k == 1 else f"{method}-sampling{k}"
+    if augment > 1:
+        name += f"-aug{augment}"
     out: list[Solution | None] = [None] * len(instances)
     model.eval()
     device = next(model.parameters()).device
     for chunk in same_size_chunks(instances, per_batch):
         t0 = time.perf_counter()
         batch = pad_subproblems([to_subproblem(instances[i]) for i in chunk]).to(device)
+        if augment > 1:
+            batch = _symmetric_copies(batch, augment)
         with torch.no_grad():
             roll = model(batch, "sample" if k > 1 else "greedy", k, generator).best()
         routes = routes_from_actions(roll.actions[:, 0], batch.task_ids)
+        prize = (-roll.cost[:, 0]).view(len(chunk), augment).cpu()
         per_instance = (time.perf_counter() - t0) / len(chunk)
-        for i, route in zip(chunk, routes, strict=True):
+        for j, i in enumerate(chunk):
+            # Best collected prize first (ties: lowest copy); a copy's route may be a
+            # hair longer in original coordinates, so the first that fits D is kept.
+            ranked = torch.sort(prize[j], descending=True, stable=True).indices.tolist()
+            limit = length_limit(instances[i].max_distance)
+            route: list[int] = []
+            for c in ranked:
+                route = routes[j * augment + c]
+                if evaluate_routes(instances[i], [route])[1][0] <= limit:
+                    break
+            else:
+                route = []  # cannot happen for copy 0 beyond the checker's tolerance
             objective, lengths = evaluate_routes(instances[i], [route])
             out[i] = Solution(
                 name=instances[i].name,
-                method=method if k == 1 else f"{method}-sampling{k}",
+                method=name,
                 routes=(tuple(route),),
                 objective=objective,
                 route_lengths=lengths,

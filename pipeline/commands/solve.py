@@ -101,9 +101,9 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         type=int_at_least(1),
         default=1,
         metavar="K",
-        help="dl-drl, dl-drl-i: decode K transformed copies of every instance (the 8 "
-        "symmetries of the square, then random task orders) in one batch and keep the "
-        "best solution (default 1: none)",
+        help="dl-drl, dl-drl-i, am: decode K transformed copies of every instance (the 8 "
+        "symmetries of the square; for dl-drl beyond 8 also random task orders) in one "
+        "batch and keep the best solution (default 1: none; am: at most 8)",
     )
     p.add_argument(
         "--refine",

@@ -150,7 +150,7 @@ def test_cli_search_after_a_method_then_check(tmp_path, extra, suffix):
         (["--refine", "ortools"], "invalid choice: 'ortools'"),
         (["--refine", "pyvrp", "--refine-time", "0"], "must be finite and > 0"),
         (["--precision", "fp16"], "invalid choice: 'fp16'"),
-        (["--augment", "8"], "augment applies to dl-drl, dl-drl-i, not kmeans-vnd"),
+        (["--augment", "8"], "augment applies to am, dl-drl, dl-drl-i, not kmeans-vnd"),
     ],
 )
 def test_cli_bad_search_options_are_clean_errors(tmp_path, extra, message):

@@ -20,7 +20,7 @@ from models.dldrl import solve_dldrl
 from models.lower.attention_model import AttentionModel, LowerModelConfig
 from models.problem.checker import check_all, route_length
 from models.problem.generate import generate_instances
-from models.problem.instance import Instance
+from models.problem.instance import InputError, Instance
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 
 CORNERS = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=torch.float64)
@@ -175,3 +175,29 @@ def test_bad_augment_is_an_error(models):
     upper, lower = models
     with pytest.raises(ValueError, match="augment"):
         solve_dldrl(upper, lower, _instances(0), augment=0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_am_augment_eight_is_checked_and_never_worse_than_greedy(seed):
+    from models.lower.solve import solve_single_uav
+
+    torch.manual_seed(seed)
+    lower = AttentionModel(LowerModelConfig(embed_dim=16, n_heads=2, n_layers=1, ff_hidden=32))
+    insts = generate_instances(15, 1, 6, seed, max_distance=1.5)
+    plain = solve_single_uav(lower, insts, "greedy")
+    aug = solve_single_uav(lower, insts, "greedy", augment=8)
+    assert all(r.feasible for r in check_all(insts, aug))
+    assert {s.method for s in aug} == {"am-aug8"}
+    assert all(a.objective >= p.objective for a, p in zip(aug, plain, strict=True))
+    sampled = solve_single_uav(
+        lower, insts, "sampling", 3, generator=torch.Generator().manual_seed(0), augment=4
+    )
+    assert all(r.feasible for r in check_all(insts, sampled))
+
+
+def test_am_augment_beyond_the_symmetries_is_an_input_error():
+    from models.lower.solve import solve_single_uav
+
+    lower = AttentionModel(LowerModelConfig(embed_dim=16, n_heads=2, n_layers=1, ff_hidden=32))
+    with pytest.raises(InputError, match="does not depend on the task order"):
+        solve_single_uav(lower, generate_instances(5, 1, 1, 0), augment=9)

@@ -415,7 +415,7 @@ def test_refine_columns_expand_per_budget_and_never_lose_a_task(checkpoints, tmp
         ('refine = "ortools"', "refine must be 'pyvrp'"),
         ("refine_time = [0.1, 0.2]", "refine_time lists need refine = 'pyvrp'"),
         ('refine = "pyvrp"\nrefine_time = -1', "refine_time must be a number > 0"),
-        ("augment = 8", "augment applies to dl-drl, dl-drl-i only"),
+        ("augment = 8", "augment applies to am, dl-drl, dl-drl-i only"),
     ],
 )
 def test_bad_search_keys_name_the_entry(tmp_path, body, message):
