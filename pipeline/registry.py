@@ -17,8 +17,11 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import io
 import logging
 import os
+import sys
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -108,6 +111,39 @@ def _global_uris(uri: str) -> Iterator[None]:
                 os.environ[key] = value
 
 
+@contextlib.contextmanager
+def _quiet_model_logging() -> Iterator[None]:
+    """Silence MLflow's known-harmless chatter while a model is logged, so that a user
+    of ``dldrl register`` or ``make run`` sees the project's own lines.
+
+    Per model MLflow says: "Add type hints to the predict method" (our ``predict``
+    takes JSON-like dicts on purpose, so there is no schema to infer), that
+    ``python_model`` is serialised with CloudPickle (ours is defined in code that
+    ships with the model), an artifact download bar, and "Successfully registered
+    model" / "Created version" on stderr (we print one line of our own). What it
+    writes to stderr is shown after all when logging fails.
+    """
+    pyfunc_log = logging.getLogger("mlflow.pyfunc")
+    level = pyfunc_log.level
+    bar = os.environ.get("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR")
+    captured = io.StringIO()
+    pyfunc_log.setLevel(logging.ERROR)
+    os.environ["MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"] = "false"
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stderr(captured):
+            warnings.filterwarnings("ignore", message=".*Add type hints to the `predict`")
+            yield
+    except BaseException:
+        sys.stderr.write(captured.getvalue())
+        raise
+    finally:
+        pyfunc_log.setLevel(level)
+        if bar is None:
+            os.environ.pop("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", None)
+        else:
+            os.environ["MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"] = bar
+
+
 def register_model(
     tracking_uri: str,
     run_id: str,
@@ -123,7 +159,7 @@ def register_model(
     from mlflow import MlflowClient
 
     client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
-    with _global_uris(tracking_uri), mlflow.start_run(run_id=run_id):
+    with _global_uris(tracking_uri), _quiet_model_logging(), mlflow.start_run(run_id=run_id):
         info = mlflow.pyfunc.log_model(
             name="model",
             python_model=pyfunc_model(),

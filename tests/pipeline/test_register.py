@@ -45,7 +45,11 @@ def test_shipped_models_register_once_and_solve_by_alias(
     monkeypatch.setenv("DLDRL_HOME", str(tmp_path / "home"))
     monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking_uri)  # the "default" store here
     assert dldrl(["register", "--shipped"]) == 0
-    assert "registered: models:/dldrl-u4-n80@champion -> version 1" in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert "registered: models:/dldrl-u4-n80@champion -> version 1" in printed.out
+    # The user sees the project's lines, not MLflow's known-harmless chatter.
+    for chatter in ("CloudPickle", "Add type hints", "Downloading artifacts", "Created version"):
+        assert chatter not in printed.out + printed.err
     assert dldrl(["register", "--shipped"]) == 0  # idempotent
     assert "already registered" in capsys.readouterr().out
 
