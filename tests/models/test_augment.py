@@ -21,7 +21,6 @@ from models.lower.attention_model import AttentionModel, LowerModelConfig
 from models.problem.checker import check_all, route_length
 from models.problem.generate import generate_instances
 from models.problem.instance import InputError, Instance
-from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 
 CORNERS = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=torch.float64)
 
@@ -103,14 +102,6 @@ def test_permuted_copy_routes_map_back_to_the_same_tour():
     assert in_copy == pytest.approx(original, abs=1e-12)
     prizes = torch.arange(6.0)[None].repeat(10, 1)
     assert permute_tasks(prizes, order)[copy].tolist() == order[copy].float().tolist()
-
-
-@pytest.fixture(scope="module")
-def models():
-    torch.manual_seed(0)
-    upper = AllocationPolicy(UpperModelConfig(3, 32, 4, 2, 64)).eval()
-    lower = AttentionModel(LowerModelConfig(embed_dim=32, n_heads=4, n_layers=2, ff_hidden=64))
-    return upper, lower.eval()
 
 
 def _instances(seed: int) -> list[Instance]:

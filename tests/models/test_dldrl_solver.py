@@ -7,19 +7,11 @@ import pytest
 import torch
 
 from models.dldrl import random_allocation_solve, solve_dldrl
-from models.lower.attention_model import AttentionModel, LowerModelConfig
+from models.lower.attention_model import LowerModelConfig
 from models.problem.checker import check_all
 from models.problem.instance import InputError, Instance
-from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 
 SMALL_LOWER = LowerModelConfig(embed_dim=32, n_heads=4, n_layers=2, ff_hidden=64)
-
-
-@pytest.fixture(scope="module")
-def models():
-    torch.manual_seed(0)
-    upper = AllocationPolicy(UpperModelConfig(3, 32, 4, 2, 64)).eval()
-    return upper, AttentionModel(SMALL_LOWER).eval()
 
 
 def _instances(seed: int) -> list[Instance]:

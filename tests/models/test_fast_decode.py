@@ -17,7 +17,6 @@ from models.precision import (
 from models.problem.checker import check_all
 from models.problem.generate import generate_instances
 from models.problem.instance import Instance
-from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 
 
 def _cpuinfo(tmp_path, flags: str) -> str:
@@ -54,14 +53,6 @@ def test_inference_autocast_casts_matmuls_only_in_bf16():
         assert (d - d[:1]).norm(dim=-1).dtype == torch.float64  # lengths stay float64
     with inference_autocast("fp32", "cpu"):
         assert (x @ w).dtype == torch.float32
-
-
-@pytest.fixture(scope="module")
-def models():
-    torch.manual_seed(0)
-    upper = AllocationPolicy(UpperModelConfig(3, 32, 4, 2, 64)).eval()
-    lower = AttentionModel(LowerModelConfig(embed_dim=32, n_heads=4, n_layers=2, ff_hidden=64))
-    return upper, lower.eval()
 
 
 def _instances(seed: int) -> list[Instance]:
