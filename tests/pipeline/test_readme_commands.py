@@ -8,6 +8,7 @@ The shipped models are registered first in a private MLflow store (the set-up's
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -66,3 +67,31 @@ def test_learned_search_block_runs_as_written(
     assert {s.method for s in refined} == {"dl-drl → PyVRP 0.5 s"}
     assert {s.method for s in augmented} == {"dl-drl-aug8 + PyVRP LS"}
     assert all(s.time_s >= 0.5 for s in refined)  # the method's time plus the budget
+
+
+@pytest.mark.distributed
+@pytest.mark.slow
+def test_ray_cluster_block_runs_as_written(tracking_uri: str, tmp_path: Path) -> None:
+    """The local-cluster block, literally, from the repository root; only the
+    placeholder paths are filled in. It starts (and stops) Ray on its default ports."""
+    commands = readme_block("ray-cluster")
+    assert commands[0] == "source .venv/bin/activate"
+    assert commands[-1] == "ray stop"
+    store = tmp_path / "store"
+    script = "\n".join(commands)
+    script = script.replace("/abs/path/store", str(store))
+    script = script.replace("sqlite:////abs/path/mlflow.db", tracking_uri)
+    assert "/abs/path" not in script
+    env = {k: v for k, v in os.environ.items() if k != "VIRTUAL_ENV"}
+    # set -e: the first failing command fails the block; the trap always stops Ray.
+    full = f"set -e\ntrap 'ray stop --force >/dev/null 2>&1 || true' EXIT\n{script}\n"
+    proc = subprocess.run(
+        ["bash", "-c", full], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "joined the Ray cluster" in proc.stdout
+    runs = list((store / "runs").iterdir())
+    assert len(runs) == 1
+    progress = json.loads((runs[0] / "progress.json").read_text())
+    assert progress["status"] == "finished"
+    assert progress["cursor"] == progress["total_steps"]
