@@ -71,7 +71,10 @@ class MultiHeadAttention(nn.Module):
         self._init()
 
     def _init(self) -> None:
-        # Kool's uniform(-1/sqrt(fan), 1/sqrt(fan)) initialisation.
+        # uniform(-1/sqrt(fan), 1/sqrt(fan)) with fan = d for the fused qkv weight.
+        # Kool's per-head weights have fan d/M (bound 0.25 at d = 128, M = 8, about 8x
+        # sharper logits at init); in an equal-CPU-time upper-layer A/B that learned
+        # no faster (docs/BENCHMARKS.md), so the fused bound stays, pinned by a test.
         for p in self.parameters():
             bound = 1.0 / math.sqrt(p.size(-1))
             nn.init.uniform_(p, -bound, bound)

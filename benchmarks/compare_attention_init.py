@@ -1,0 +1,83 @@
+"""Equal-CPU-time A/B of the attention initialisation for the *upper* layer.
+
+``ours`` is what ``models/encoder.py`` does: Kool's uniform(-1/sqrt(fan), +1/sqrt(fan))
+applied to the fused ``qkv`` weight, whose last dimension is d = 128 (bound 0.088).
+``per-head`` is what Kool's and the authors' code do: each head's W_query, W_key and
+W_val has last dimension d / M = 16, so the bound is 1/sqrt(16) = 0.25 (attention
+logits at init about 8x sharper); the output projection keeps 1/sqrt(d) in both.
+
+Both runs start the upper policy from the same seed and route with the same frozen
+lower layer (the shipped U4-N80 model's), train with the shared-sample baseline,
+and print the greedy objective on 200 fixed U4-N80 instances (seed 1234) after every
+epoch. Run the two side by side with one thread each::
+
+    .venv/bin/python -m benchmarks.compare_attention_init --init ours --minutes 15 &
+    .venv/bin/python -m benchmarks.compare_attention_init --init per-head --minutes 15
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import torch
+from torch import nn
+
+from benchmarks.timed_training import train_for
+from models.dldrl import DLDRLPolicy
+from models.encoder import MultiHeadAttention
+from models.training.baselines import SharedSampleBaseline
+from models.training.reinforce import OptimConfig, ReinforceTrainer
+from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
+from models.upper.dataset import UniformInstanceDataset
+from pipeline.local_its import load_dldrl_models
+
+
+def per_head_init(model: nn.Module) -> None:
+    """Re-initialise every attention's qkv weight with the per-head bound 1/sqrt(d/M)."""
+    for m in model.modules():
+        if isinstance(m, MultiHeadAttention):
+            d = m.qkv.weight.shape[1]
+            bound = 1.0 / math.sqrt(d // m.n_heads)
+            nn.init.uniform_(m.qkv.weight, -bound, bound)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--init", choices=["ours", "per-head"], required=True)
+    ap.add_argument("--minutes", type=float, default=15.0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--samples", type=int, default=8)
+    ap.add_argument("--model", default="checkpoints/dldrl-u4-n80.pt")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    _, lower, layout = load_dldrl_models(args.model)
+    n, v = 80, 4
+    torch.manual_seed(0)
+    upper = AllocationPolicy(UpperModelConfig(v))
+    if args.init == "per-head":
+        per_head_init(upper)
+    qkv = [m.qkv.weight for m in upper.modules() if isinstance(m, MultiHeadAttention)]
+    policy = DLDRLPolicy(upper, lower, layout)
+    test = UniformInstanceDataset.generate(n, 200, 1234)
+    bl = SharedSampleBaseline(args.samples)
+    trainer: ReinforceTrainer[object] = ReinforceTrainer(
+        policy, bl, OptimConfig(1e-4, 0.995, 3.0), seed=0, parameters=policy.trainable_parameters()
+    )
+    wmax = float(qkv[0].detach().abs().max())
+    print(
+        f"# upper init={args.init} qkv max |w| {wmax:.3f} U{v}-N{n} "
+        f"threads={args.threads} shared baseline K={args.samples}"
+    )
+    train_for(
+        trainer,
+        lambda e: UniformInstanceDataset.generate(n, 2048 // bl.samples, 2000 + e),
+        128 // bl.samples,
+        args.minutes,
+        test,
+        200,
+    )
+
+
+if __name__ == "__main__":
+    main()
