@@ -60,7 +60,7 @@ def main() -> None:
     qkv = [m.qkv.weight for m in upper.modules() if isinstance(m, MultiHeadAttention)]
     policy = DLDRLPolicy(upper, lower, layout)
     test = UniformInstanceDataset.generate(n, 200, 1234)
-    bl = SharedSampleBaseline(args.samples)
+    bl: SharedSampleBaseline[object] = SharedSampleBaseline(args.samples)
     trainer: ReinforceTrainer[object] = ReinforceTrainer(
         policy, bl, OptimConfig(1e-4, 0.995, 3.0), seed=0, parameters=policy.trainable_parameters()
     )
