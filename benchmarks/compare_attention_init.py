@@ -23,13 +23,11 @@ import math
 import torch
 from torch import nn
 
-from benchmarks.timed_training import train_for
+from benchmarks.timed_training import train_upper_for
 from models.dldrl import DLDRLPolicy
 from models.encoder import MultiHeadAttention
 from models.training.baselines import SharedSampleBaseline
-from models.training.reinforce import OptimConfig, ReinforceTrainer
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
-from models.upper.dataset import UniformInstanceDataset
 from pipeline.local_its import load_dldrl_models
 
 
@@ -59,24 +57,12 @@ def main() -> None:
         per_head_init(upper)
     qkv = [m.qkv.weight for m in upper.modules() if isinstance(m, MultiHeadAttention)]
     policy = DLDRLPolicy(upper, lower, layout)
-    test = UniformInstanceDataset.generate(n, 200, 1234)
-    bl: SharedSampleBaseline[object] = SharedSampleBaseline(args.samples)
-    trainer: ReinforceTrainer[object] = ReinforceTrainer(
-        policy, bl, OptimConfig(1e-4, 0.995, 3.0), seed=0, parameters=policy.trainable_parameters()
-    )
     wmax = float(qkv[0].detach().abs().max())
     print(
         f"# upper init={args.init} qkv max |w| {wmax:.3f} U{v}-N{n} "
         f"threads={args.threads} shared baseline K={args.samples}"
     )
-    train_for(
-        trainer,
-        lambda e: UniformInstanceDataset.generate(n, 2048 // bl.samples, 2000 + e),
-        128 // bl.samples,
-        args.minutes,
-        test,
-        200,
-    )
+    train_upper_for(policy, SharedSampleBaseline(args.samples), n, args.minutes)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import argparse
 
 import torch
 
-from benchmarks.timed_training import train_for
+from benchmarks.timed_training import train_upper_for
 from models.dldrl import DLDRLPolicy
 from models.lower.attention_model import AttentionModel
 from models.lower.dataset import UniformOPDataset
@@ -54,7 +54,6 @@ def main() -> None:
         lower_trainer.train_epoch(UniformOPDataset.generate(n // v, 3200, 500 + e), 64)
     upper = AllocationPolicy(UpperModelConfig(v))
     policy = DLDRLPolicy(upper, lower)
-    test = UniformInstanceDataset.generate(n, 200, 1234)
     bl: Baseline[object]
     if args.baseline == "rollout":
         bl = WarmupBaseline(
@@ -64,18 +63,8 @@ def main() -> None:
         )
     else:
         bl = SharedSampleBaseline(args.samples)
-    trainer: ReinforceTrainer[object] = ReinforceTrainer(
-        policy, bl, OptimConfig(1e-4, 0.995, 3.0), seed=0, parameters=policy.trainable_parameters()
-    )
     print(f"# upper baseline={args.baseline} U{v}-N{n} threads={args.threads}")
-    train_for(
-        trainer,
-        lambda e: UniformInstanceDataset.generate(n, 2048 // bl.samples, 2000 + e),
-        128 // bl.samples,
-        args.minutes,
-        test,
-        200,
-    )
+    train_upper_for(policy, bl, n, args.minutes)
 
 
 if __name__ == "__main__":

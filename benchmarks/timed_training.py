@@ -6,9 +6,11 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from models.training.baselines import greedy_costs
+from models.dldrl import DLDRLPolicy
+from models.training.baselines import Baseline, greedy_costs
 from models.training.protocols import Dataset
-from models.training.reinforce import ReinforceTrainer
+from models.training.reinforce import OptimConfig, ReinforceTrainer
+from models.upper.dataset import UniformInstanceDataset
 
 
 def train_for(
@@ -34,3 +36,27 @@ def train_for(
             f"p={stats.baseline_p_value} upd={stats.baseline_updated} greedy={greedy:.3f}",
             flush=True,
         )
+
+
+def train_upper_for(
+    policy: DLDRLPolicy, baseline: Baseline[Any], n_tasks: int, minutes: float
+) -> None:
+    """The upper-layer comparisons' run: Adam (1e-4, decay 0.995, clip 3), epochs of
+    2048 decodes (2048 / K instances with K samples each) from seed 2000 + epoch, the
+    greedy objective on 200 fixed seed-1234 instances after each one."""
+    trainer: ReinforceTrainer[Any] = ReinforceTrainer(
+        policy,
+        baseline,
+        OptimConfig(1e-4, 0.995, 3.0),
+        seed=0,
+        parameters=policy.trainable_parameters(),
+    )
+    k = baseline.samples
+    train_for(
+        trainer,
+        lambda e: UniformInstanceDataset.generate(n_tasks, 2048 // k, 2000 + e),
+        128 // k,
+        minutes,
+        UniformInstanceDataset.generate(n_tasks, 200, 1234),
+        200,
+    )
