@@ -33,7 +33,7 @@ def cpu_flags(path: str = "/proc/cpuinfo") -> frozenset[str]:
                 if line.startswith("flags"):
                     return frozenset(line.partition(":")[2].split())
     except OSError:
-        pass
+        return frozenset()
     return frozenset()
 
 

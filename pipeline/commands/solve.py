@@ -8,6 +8,7 @@ from pathlib import Path
 
 from baselines.milp import DEFAULT_MAX_TASKS as MILP_MAX_TASKS
 from baselines.milp import DEFAULT_TIME_LIMIT as MILP_TIME_LIMIT
+from baselines.pyvrp_solver import LOCAL_SEARCH_SUFFIX, refine_suffix
 from models.precision import PRECISIONS
 from models.problem.instance import InputError, label_routes
 from models.problem.io import load_instances, save_solutions
@@ -158,9 +159,9 @@ def run(args: argparse.Namespace) -> int:
     save_solutions(args.out, solutions)
     total = sum(s.time_s for s in solutions)
     mean = sum(s.objective for s in solutions) / max(len(solutions), 1)
-    label = args.method + (" + PyVRP LS" if args.polish else "")
+    label = args.method + (LOCAL_SEARCH_SUFFIX if args.polish else "")
     if args.refine:
-        label += f" → {args.refine} {args.refine_time:g} s"
+        label += refine_suffix(args.refine_time)
     print(
         f"solved {len(solutions)} instances with {label}: mean objective {mean:.4f}, "
         f"{total / max(len(solutions), 1):.4f} s per instance -> {args.out}"

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.evaluation.grid import GridConfig
-from pipeline.evaluation.runner import CellResult, GridRun
+from pipeline.evaluation.runner import GridRun
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,7 @@ class Point:
     series: str
     time_s: float
     objective: float
+    method: str = ""
 
 
 def pareto(points: Sequence[Point]) -> set[str]:
@@ -70,13 +71,15 @@ def points_by_cell(grid: GridConfig, run: GridRun) -> dict[tuple[int, int], list
     for cell in run.cells:
         if cell.ok:
             out[cell.v, cell.n].append(
-                Point(cell.label, series[cell.column], cell.mean_time, cell.mean_objective)
+                Point(
+                    cell.label,
+                    series[cell.column],
+                    cell.mean_time,
+                    cell.mean_objective,
+                    cell.method,
+                )
             )
     return dict(out)
-
-
-def _is_cold_pyvrp(cells: Sequence[CellResult], label: str) -> bool:
-    return any(c.label == label and c.method == "pyvrp" for c in cells)
 
 
 def warm_against_cold(grid: GridConfig, run: GridRun) -> list[tuple[int, int, Point, float, float]]:
@@ -84,7 +87,7 @@ def warm_against_cold(grid: GridConfig, run: GridRun) -> list[tuple[int, int, Po
     whose time lies inside the cold PyVRP series' range."""
     rows = []
     for (v, n), points in sorted(points_by_cell(grid, run).items()):
-        cold = [p for p in points if _is_cold_pyvrp(run.cells, p.label)]
+        cold = [p for p in points if p.method == "pyvrp"]
         for p in points:
             if "→ PyVRP" not in p.label or len(cold) < 2:
                 continue
@@ -147,7 +150,8 @@ def plot_frontier(grid: GridConfig, run: GridRun, out: Path) -> list[Path]:
                 [p.time_s for p in pts], [p.objective for p in pts], marker="o",
                 linestyle=style, label=name,
             )  # fmt: skip
-        front = sorted((p for p in points if p.label in pareto(points)), key=lambda p: p.time_s)
+        on_front = pareto(points)
+        front = sorted((p for p in points if p.label in on_front), key=lambda p: p.time_s)
         xs: list[float] = []
         ys: list[float] = []
         for p in front:  # a staircase: each front point holds until the next one

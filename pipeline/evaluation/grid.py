@@ -38,6 +38,7 @@ on instances too large for it are errors that name the file and the entry.
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 import tomllib
@@ -45,14 +46,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from baselines.pyvrp_solver import LOCAL_SEARCH_SUFFIX, refine_suffix
 from pipeline.config import DEVICE_PATTERN, ConfigError, from_dict
 from pipeline.solvers import AUGMENT_METHODS, METHODS, MODEL_METHODS, SolveOptions
 
 #: Methods that run one instance at a time and may spread over a process pool.
 CLASSICAL = frozenset({"ortools", "pyvrp", "kmeans-vnd", "milp"})
 
-#: Label suffix of a polished column.
-POLISH_LABEL = " + PyVRP LS"
 
 #: The paper's names of the methods, for default column labels.
 DISPLAY = {
@@ -187,47 +187,47 @@ class MethodEntry:
         base = self.label or DISPLAY.get(self.method, self.method)
         refine_times: tuple[float | None, ...] = self.refine_time if self.refine else (None,)
         out = []
-        for decode in self.decode:
-            for limit in self.time_limit:
-                for refine_time in refine_times:
-                    parts = []
-                    if len(self.decode) > 1 or (not explicit and self.method in MODEL_METHODS):
-                        parts.append(decode.capitalize())
-                    if len(self.time_limit) > 1 or (not explicit and limit is not None):
-                        parts.append(f"{limit:g}s")
-                    if self.augment > 1 and not explicit:
-                        parts.append(f"aug {self.augment}")
-                    label = f"{base} ({', '.join(parts)})" if parts else base
-                    if self.polish:
-                        label += POLISH_LABEL
-                    # The frontier draws one line per entry and setting, across budgets.
-                    series = label if len(self.time_limit) == 1 else base
-                    if refine_time is not None:
-                        label += f" → PyVRP {refine_time:g} s"
-                        series += " → PyVRP"
-                    out.append(
-                        Column(
-                            id=_slug(label),
-                            label=label,
-                            method=self.method,
-                            model=self.model,
-                            decode=decode,
-                            samples=self.samples,
-                            time_limit=limit,
-                            seed=self.seed,
-                            ortools_gls=self.ortools_gls,
-                            milp_max_tasks=self.milp_max_tasks,
-                            batch_size=self.batch_size,
-                            uavs=self.uavs,
-                            tasks=self.tasks,
-                            count=self.count,
-                            train_n=self.train_n,
-                            polish=self.polish,
-                            augment=self.augment,
-                            refine_time=refine_time,
-                            series=series,
-                        )
-                    )
+        for decode, limit, refine_time in itertools.product(
+            self.decode, self.time_limit, refine_times
+        ):
+            parts = []
+            if len(self.decode) > 1 or (not explicit and self.method in MODEL_METHODS):
+                parts.append(decode.capitalize())
+            if len(self.time_limit) > 1 or (not explicit and limit is not None):
+                parts.append(f"{limit:g}s")
+            if self.augment > 1 and not explicit:
+                parts.append(f"aug {self.augment}")
+            label = f"{base} ({', '.join(parts)})" if parts else base
+            if self.polish:
+                label += LOCAL_SEARCH_SUFFIX
+            # The frontier draws one line per entry and setting, across budgets.
+            series = label if len(self.time_limit) == 1 else base
+            if refine_time is not None:
+                label += refine_suffix(refine_time)
+                series += " → PyVRP"
+            out.append(
+                Column(
+                    id=_slug(label),
+                    label=label,
+                    method=self.method,
+                    model=self.model,
+                    decode=decode,
+                    samples=self.samples,
+                    time_limit=limit,
+                    seed=self.seed,
+                    ortools_gls=self.ortools_gls,
+                    milp_max_tasks=self.milp_max_tasks,
+                    batch_size=self.batch_size,
+                    uavs=self.uavs,
+                    tasks=self.tasks,
+                    count=self.count,
+                    train_n=self.train_n,
+                    polish=self.polish,
+                    augment=self.augment,
+                    refine_time=refine_time,
+                    series=series,
+                )
+            )
         return out
 
 

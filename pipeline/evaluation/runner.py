@@ -398,11 +398,6 @@ class Runner:
     ) -> tuple[list[Solution], list[dict[str, Any]]]:
         # Polish and refinement run inside the solve (in the pool worker for
         # classical columns), so each solution's time includes them.
-        return self._solve_raw(col, v, n, insts)
-
-    def _solve_raw(
-        self, col: Column, v: int, n: int, insts: list[Instance]
-    ) -> tuple[list[Solution], list[dict[str, Any]]]:
         with self._bar(len(insts), f"U{v} N{n} {col.label}", "inst") as bar:
             if not col.classical:
                 solutions = solve_batch(col, v, n, insts, self.grid.device)
