@@ -23,8 +23,9 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from models.errors import InputError
 from models.problem.checker import evaluate_routes, length_limit, route_length
-from models.problem.instance import InputError, Instance, Solution
+from models.problem.instance import Instance, Solution
 
 log = logging.getLogger(__name__)
 

@@ -63,7 +63,8 @@ import numpy as np
 import numpy.typing as npt
 
 from baselines.common import float_feasible, make_solution
-from models.problem.instance import InputError, Instance, Solution
+from models.errors import InputError
+from models.problem.instance import Instance, Solution
 
 log = logging.getLogger(__name__)
 

@@ -20,15 +20,18 @@ from __future__ import annotations
 import argparse
 import math
 
-import torch
 from torch import nn
 
-from benchmarks.timed_training import train_upper_for
+from benchmarks.timed_training import (
+    AB_TASKS,
+    AB_UAVS,
+    add_upper_ab_arguments,
+    fresh_upper,
+    train_upper_for,
+)
 from models.dldrl import DLDRLPolicy
 from models.encoder import MultiHeadAttention
 from models.training.baselines import SharedSampleBaseline
-from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
-from pipeline.local_its import load_dldrl_models
 
 
 def per_head_init(model: nn.Module) -> None:
@@ -43,26 +46,19 @@ def per_head_init(model: nn.Module) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--init", choices=["ours", "per-head"], required=True)
-    ap.add_argument("--minutes", type=float, default=15.0)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--samples", type=int, default=8)
-    ap.add_argument("--model", default="checkpoints/dldrl-u4-n80.pt")
+    add_upper_ab_arguments(ap, 15.0)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    _, lower, layout = load_dldrl_models(args.model)
-    n, v = 80, 4
-    torch.manual_seed(0)
-    upper = AllocationPolicy(UpperModelConfig(v))
+    upper, lower, layout = fresh_upper(args)
     if args.init == "per-head":
         per_head_init(upper)
     qkv = [m.qkv.weight for m in upper.modules() if isinstance(m, MultiHeadAttention)]
     policy = DLDRLPolicy(upper, lower, layout)
     wmax = float(qkv[0].detach().abs().max())
     print(
-        f"# upper init={args.init} qkv max |w| {wmax:.3f} U{v}-N{n} "
+        f"# upper init={args.init} qkv max |w| {wmax:.3f} U{AB_UAVS}-N{AB_TASKS} "
         f"threads={args.threads} shared baseline K={args.samples}"
     )
-    train_upper_for(policy, SharedSampleBaseline(args.samples), n, args.minutes)
+    train_upper_for(policy, SharedSampleBaseline(args.samples), AB_TASKS, args.minutes)
 
 
 if __name__ == "__main__":

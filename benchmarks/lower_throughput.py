@@ -20,25 +20,12 @@ import platform
 import time
 from collections.abc import Callable
 
-import numpy as np
 import torch
 
 from models.lower.attention_model import AttentionModel
-from models.lower.subproblems import Subproblem, SubproblemBatch, pad_subproblems, uniform_batch
+from models.lower.subproblems import SubproblemBatch, pad_subproblems, uniform_batch
 from models.problem.generate import uniform_coords
-
-
-def allocation_subsets(batch: int, n_tasks: int, n_uavs: int, seed: int) -> list[Subproblem]:
-    """UAV subsets from uniformly random allocations of ``batch // n_uavs`` instances."""
-    rng = np.random.default_rng(seed)
-    coords = uniform_coords(seed, 0, -(-batch // n_uavs), n_tasks)
-    subs = []
-    for c in coords:
-        owner = rng.integers(0, n_uavs, size=n_tasks)
-        for v in range(n_uavs):
-            ids = np.flatnonzero(owner == v)
-            subs.append(Subproblem(c[0], c[1:][ids], np.ones(len(ids)), 2.0, ids))
-    return subs[:batch]
+from models.training.step_speed import allocation_subsets
 
 
 def time_it(fn: Callable[[], None], repeats: int) -> float:

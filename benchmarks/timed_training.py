@@ -2,15 +2,41 @@
 
 from __future__ import annotations
 
+import argparse
 import time
 from collections.abc import Callable
 from typing import Any
 
+import torch
+
 from models.dldrl import DLDRLPolicy
+from models.lower.attention_model import AttentionModel
+from models.lower.subproblems import Layout
 from models.training.baselines import Baseline, greedy_costs
 from models.training.protocols import Dataset
 from models.training.reinforce import OptimConfig, ReinforceTrainer
+from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from models.upper.dataset import UniformInstanceDataset
+from pipeline.local_its import load_dldrl_models
+
+#: The upper-layer A/Bs' scenario: U4-N80 routed by the shipped U4-N80 lower model.
+AB_TASKS, AB_UAVS = 80, 4
+
+
+def add_upper_ab_arguments(ap: argparse.ArgumentParser, minutes: float) -> None:
+    """The options every upper-layer A/B takes."""
+    ap.add_argument("--minutes", type=float, default=minutes)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--samples", type=int, default=8)
+    ap.add_argument("--model", default="checkpoints/dldrl-u4-n80.pt")
+
+
+def fresh_upper(args: argparse.Namespace) -> tuple[AllocationPolicy, AttentionModel, Layout]:
+    """A seed-0 upper policy for U4 and the frozen lower model of ``args.model``."""
+    torch.set_num_threads(args.threads)
+    _, lower, layout = load_dldrl_models(args.model)
+    torch.manual_seed(0)
+    return AllocationPolicy(UpperModelConfig(AB_UAVS)), lower, layout
 
 
 def train_for(
@@ -39,23 +65,30 @@ def train_for(
 
 
 def train_upper_for(
-    policy: DLDRLPolicy, baseline: Baseline[Any], n_tasks: int, minutes: float
+    policy: DLDRLPolicy,
+    baseline: Baseline[Any],
+    n_tasks: int,
+    minutes: float,
+    decodes_per_step: int = 128,
+    precision: str = "fp32",
 ) -> None:
     """The upper-layer comparisons' run: Adam (1e-4, decay 0.995, clip 3), epochs of
-    2048 decodes (2048 / K instances with K samples each) from seed 2000 + epoch, the
-    greedy objective on 200 fixed seed-1234 instances after each one."""
+    2048 decodes (2048 / K instances with K samples each) from seed 2000 + epoch in
+    steps of ``decodes_per_step`` decodes, the trainer in ``precision``, and the
+    greedy objective (fp32) on 200 fixed seed-1234 instances after each epoch."""
     trainer: ReinforceTrainer[Any] = ReinforceTrainer(
         policy,
         baseline,
         OptimConfig(1e-4, 0.995, 3.0),
         seed=0,
         parameters=policy.trainable_parameters(),
+        precision=precision,
     )
     k = baseline.samples
     train_for(
         trainer,
         lambda e: UniformInstanceDataset.generate(n_tasks, 2048 // k, 2000 + e),
-        128 // k,
+        decodes_per_step // k,
         minutes,
         UniformInstanceDataset.generate(n_tasks, 200, 1234),
         200,

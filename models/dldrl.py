@@ -21,12 +21,13 @@ from torch import Tensor, nn
 
 from models.adapter import route_allocation
 from models.augment import N_SYMMETRIES, augment_coords, permute_tasks, task_orders
+from models.errors import InputError
 from models.lower.attention_model import AttentionModel, routes_from_actions
 from models.lower.subproblems import Layout
-from models.precision import inference_autocast, resolve_precision
+from models.precision import autocast, resolve_precision
 from models.problem.batching import decode_plan, same_size_chunks
 from models.problem.checker import evaluate_routes, length_limit
-from models.problem.instance import InputError, Instance, Solution
+from models.problem.instance import Instance, Solution
 from models.problem.normalise import normalise
 from models.upper.allocation_model import AllocationPolicy
 
@@ -272,12 +273,12 @@ def solve_dldrl(
         order = task_orders(b, a, n, generator) if a > N_SYMMETRIES else None
         aug = _augmented(batch, a, None if order is None else order.to(device))
         with torch.inference_mode():
-            with inference_autocast(prec, device):
+            with autocast(prec, device):
                 tasks = upper.encode(aug.coords)[:, 1:]
             # The upper decoder's N small sequential steps stay in fp32 (bf16 only
             # adds casts there); the encoders and the lower decoder are the big matmuls.
             alloc = upper.allocate(tasks.float(), "sample" if k > 1 else "greedy", k, generator)
-            with inference_autocast(prec, device):
+            with autocast(prec, device):
                 routed = _route_rows(
                     lower,
                     aug,

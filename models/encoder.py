@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
@@ -83,9 +84,17 @@ class MultiHeadAttention(nn.Module):
         """h: [B, n, d]; attn_mask: [B, 1, 1, n] bool, True = key takes part."""
         b, n, d = h.shape
         q, k, v = self.qkv(h).view(b, n, 3, self.n_heads, d // self.n_heads).unbind(2)
-        y = F.scaled_dot_product_attention(
-            q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2), attn_mask=attn_mask
-        )
+        q, k, v = q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2)
+        if q.dtype != torch.float32 and q.device.type == "cpu" and torch.is_grad_enabled():
+            # Training under CPU bf16 autocast: torch's bf16 flash-attention backward on
+            # CPU took 8x the fp32 one here (0.55 s against 0.07 s per layer at B=512,
+            # n=81), more than bf16 saves everywhere else, so attention runs in fp32.
+            with torch.autocast("cpu", enabled=False):
+                y = F.scaled_dot_product_attention(
+                    q.float(), k.float(), v.float(), attn_mask=attn_mask
+                )
+        else:
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask)
         out: Tensor = self.out(y.transpose(1, 2).reshape(b, n, d))
         return out
 

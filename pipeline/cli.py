@@ -16,9 +16,7 @@ import sys
 from collections.abc import Callable, Sequence
 from types import ModuleType
 
-from models.problem.instance import InputError
-
-logger = logging.getLogger(__name__)
+from models.errors import InputError
 
 COMMANDS = [
     "generate",
@@ -30,25 +28,15 @@ COMMANDS = [
     "its",
     "evaluate",
     "register",
+    "bench",
 ]
 
 RunFn = Callable[[argparse.Namespace], int]
 
 
 def _command_modules() -> list[ModuleType]:
-    """The command modules of :data:`COMMANDS` that exist, in that order."""
-    modules = []
-    for name in COMMANDS:
-        module_name = f"pipeline.commands.{name}"
-        try:
-            modules.append(importlib.import_module(module_name))
-        except ModuleNotFoundError as exc:
-            # Only a missing command module is skipped (commands are written in
-            # parallel); a missing dependency *inside* one is a real error.
-            if exc.name != module_name:
-                raise
-            logger.debug("command module %s not found; skipping it", module_name)
-    return modules
+    """The command modules of :data:`COMMANDS`, in that order."""
+    return [importlib.import_module(f"pipeline.commands.{name}") for name in COMMANDS]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -19,9 +19,10 @@ from typing import Any, Literal, TypeVar, get_args, get_origin
 
 import torch
 
+from models.errors import InputError
 from models.lower.attention_model import LowerModelConfig
 from models.lower.subproblems import LAYOUTS, Layout
-from models.problem.instance import InputError
+from models.precision import PRECISIONS
 from models.training.reinforce import OptimConfig
 from models.upper.allocation_model import UpperModelConfig
 from pipeline.its_schedule import ITSConfig
@@ -37,6 +38,12 @@ BaselineKind = Literal["rollout", "exponential", "shared"]
 
 #: ``cpu``, ``cuda`` or ``cuda:<k>``: the devices a run may name.
 DEVICE_PATTERN = re.compile(r"cpu|cuda(:\d+)?")
+
+
+def require_precision(precision: str, where: str) -> None:
+    """Raise ValueError unless ``precision`` is one of :data:`models.precision.PRECISIONS`."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"{where} must be one of {', '.join(PRECISIONS)}, got {precision!r}")
 
 
 def require_device(device: str, where: str) -> None:
@@ -108,8 +115,11 @@ class TrainConfig:
     device: str = "cpu"
     threads: int = 0
     layout: Layout = "compact"
+    #: Autocast of the training forward passes, see :mod:`models.precision`.
+    precision: str = "auto"
 
     def __post_init__(self) -> None:
+        require_precision(self.precision, "train.precision")
         for name in ("epochs", "epoch_size", "batch_size", "val_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"train: {name} must be >= 1")
@@ -351,11 +361,18 @@ class ITSRunConfig:
     val_seed: int = 4321
     device: str = "cpu"
     threads: int = 0
+    #: Autocast of both layers' training forward passes (``auto``: bf16 where the
+    #: CPU has AMX-BF16 or AVX512-BF16, or on a CUDA GPU with bf16; see
+    #: :mod:`models.precision`). Weights, gradients and Adam stay fp32.
+    precision: str = "auto"
     layout: Layout = "compact"
     lower_data_decode: str = "sample"
     #: Optional lower-layer checkpoint (from ``dldrl pretrain``) whose weights the
     #: lower model starts from; set ``its.pretrain_epochs = 0`` to skip pretraining.
     lower_init: str = ""
+    #: Optional DL-DRL checkpoint whose upper weights the upper model starts from
+    #: (fine-tuning a model trained at a smaller N; same architecture and V).
+    upper_init: str = ""
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
     def __post_init__(self) -> None:
@@ -366,6 +383,7 @@ class ITSRunConfig:
             )
         if self.layout not in LAYOUTS:
             raise ValueError(f"layout must be one of {LAYOUTS}")
+        require_precision(self.precision, "precision")
         if self.lower_data_decode not in ("sample", "greedy"):
             raise ValueError("lower_data_decode must be 'sample' or 'greedy'")
         if self.threads < 0:

@@ -28,11 +28,11 @@ from models.seeding import derive_seed
 from models.training.baselines import RolloutBaseline, WarmupBaseline, greedy_costs
 from models.training.protocols import Dataset
 from models.training.reinforce import ReinforceTrainer
-from models.upper.allocation_model import AllocationPolicy
+from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from models.upper.dataset import UniformInstanceDataset
 from pipeline.baseline_factory import build_baseline
-from pipeline.config import ITSRunConfig, require_device, to_dict
-from storage.checkpoints import CheckpointError
+from pipeline.config import ITSRunConfig, from_dict, require_device, to_dict
+from storage.checkpoints import CheckpointError, load_checkpoint
 
 # Stream keys for derive_seed: each kind of data has its own stream.
 PRETRAIN, UPPER, UPPER_EVAL, LOWER_EVAL, SHUFFLE = 11, 12, 13, 14, 15
@@ -43,8 +43,9 @@ def build_models(
 ) -> tuple[AllocationPolicy, AttentionModel]:
     """Both layers' initial weights: the same on every process for the same config.
 
-    ``load_init=False`` skips ``lower_init`` when a checkpoint is restored over the
-    weights anyway (the file may have lived in a Ray job's temporary directory).
+    ``load_init=False`` skips ``lower_init`` and ``upper_init`` when a checkpoint is
+    restored over the weights anyway (the file may have lived in a Ray job's
+    temporary directory).
     """
     if config.threads:
         torch.set_num_threads(config.threads)
@@ -62,7 +63,25 @@ def build_models(
                 f"from lower_model {config.lower_model}"
             )
         lower.load_state_dict(init.state_dict())
+    if config.upper_init and load_init:
+        upper.load_state_dict(load_upper_weights(config.upper_init, config.upper_model))
     return upper, lower
+
+
+def load_upper_weights(path: str, model: UpperModelConfig) -> dict[str, torch.Tensor]:
+    """The upper weights of DL-DRL checkpoint ``path``, which must fit ``model``."""
+    ckpt = load_checkpoint(path)
+    if ckpt.get("layer") != "dldrl" or "upper" not in ckpt or "upper_config" not in ckpt:
+        raise CheckpointError(
+            f"upper_init {path}: not a DL-DRL checkpoint (layer={ckpt.get('layer')!r})"
+        )
+    found = from_dict(UpperModelConfig, ckpt["upper_config"], f"upper_init {path}")
+    if found != model:
+        raise CheckpointError(
+            f"upper_init {path}: its architecture {found} differs from upper_model {model}"
+        )
+    weights: dict[str, torch.Tensor] = ckpt["upper"]
+    return weights
 
 
 def solver_payload(
@@ -226,6 +245,7 @@ class UpperLayer:
             forward=None if wrap is None else wrap(self.policy),
             rank=rank,
             world=world,
+            precision=config.precision,
         )
 
     def _eval_set(self, k: int) -> UniformInstanceDataset:
@@ -314,6 +334,7 @@ class LowerLayer:
             forward=None if wrap is None else wrap(lower),
             rank=rank,
             world=world,
+            precision=config.precision,
         )
 
     def _eval_set(self, k: int) -> Dataset[Any]:

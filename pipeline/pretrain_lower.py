@@ -86,7 +86,7 @@ class LowerPretrainer:
             config.baseline, config.problem, model, config.train.seed, config.train.device
         )
         trainer: ReinforceTrainer[Any] = ReinforceTrainer(
-            model, baseline, config.optim, config.train.seed
+            model, baseline, config.optim, config.train.seed, precision=config.train.precision
         )
         return cls(config, model, trainer, [])
 

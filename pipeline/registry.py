@@ -26,7 +26,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from models.problem.instance import InputError
+from models.errors import InputError
 
 log = logging.getLogger(__name__)
 

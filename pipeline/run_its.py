@@ -29,7 +29,7 @@ from pathlib import Path
 if __package__ in (None, ""):  # run as a script: make the project importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from models.problem.instance import InputError
+from models.errors import InputError
 from pipeline.config import ITSRunConfig, from_dict, load_config, resumed_config
 
 
@@ -69,12 +69,15 @@ def resolve_tracking(flag: str | None, config: ITSRunConfig) -> str:
 
 
 def absolute_paths(config: ITSRunConfig) -> ITSRunConfig:
-    """``lower_init`` relative to where the job starts: actors may run elsewhere."""
-    if config.lower_init and not os.path.isabs(config.lower_init):
-        path = os.path.abspath(config.lower_init)
-        if not os.path.isfile(path):
-            raise InputError(f"lower_init {config.lower_init!r}: no such file ({path})")
-        return dataclasses.replace(config, lower_init=path)
+    """``lower_init`` and ``upper_init`` relative to where the job starts: actors may
+    run elsewhere."""
+    for key in ("lower_init", "upper_init"):
+        given = getattr(config, key)
+        if given and not os.path.isabs(given):
+            path = os.path.abspath(given)
+            if not os.path.isfile(path):
+                raise InputError(f"{key} {given!r}: no such file ({path})")
+            config = dataclasses.replace(config, **{key: path})
     return config
 
 

@@ -23,7 +23,7 @@ from typing import Any
 
 import torch
 
-from models.problem.instance import InputError
+from models.errors import InputError
 from storage.progress import load_progress, run_dir, run_model_path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -48,8 +48,9 @@ def metadata(
 ) -> dict[str, Any]:
     """The shipped model's metadata, computed from its run's progress record."""
     config = dict(progress["config"])
-    if config.get("lower_init"):
-        config["lower_init"] = _relative(config["lower_init"])
+    for key in ("lower_init", "upper_init"):
+        if config.get(key):
+            config[key] = _relative(config[key])
     history = progress["history"]
     upper = [h for h in history if h["kind"] == "train_upper"]
     lower = [h for h in history if h["kind"] in ("train_lower", "pretrain_lower")]
@@ -74,6 +75,7 @@ def metadata(
             sum(h.get("lower/subsets", config["lower"]["epoch_size"]) for h in lower)
         ),
         "lower_start": config.get("lower_init") or "random",
+        "upper_start": config.get("upper_init") or "random",
         "wall_s": round(float(progress["wall_s"]), 1),
         "final_val_greedy_objective": vals[-1] if vals else None,
         "val_set": (

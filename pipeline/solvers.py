@@ -14,6 +14,7 @@ the polish, plus the refinement.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,9 +23,12 @@ import torch
 
 from baselines.milp import DEFAULT_MAX_TASKS as MILP_MAX_TASKS
 from baselines.milp import DEFAULT_TIME_LIMIT as MILP_TIME_LIMIT
+from models.errors import InputError
 from models.lower.attention_model import AttentionModel
 from models.precision import PRECISIONS
-from models.problem.instance import InputError, Instance, Solution
+from models.problem.instance import Instance, Solution
+
+logger = logging.getLogger(__name__)
 
 #: Samples per instance with decode "sampling" when ``samples`` is 0 (the paper's).
 DEFAULT_SAMPLES = {"dl-drl": 128, "dl-drl-i": 128, "am": 1280, "kmeans-am": 1280}
@@ -293,10 +297,57 @@ def post_search(instance: Instance, solution: Solution, options: SolveOptions) -
     return solution
 
 
+def planned_fleet(instance: Instance) -> Instance:
+    """``instance`` with at most as many UAVs as tasks (at least one).
+
+    A UAV beyond the task count can only stay at the depot, and the classical
+    solvers model every UAV explicitly (OR-Tools with 10^8 vehicles never
+    returns), so they plan this fleet and :func:`with_idle_uavs` adds the others.
+    """
+    fleet = max(instance.n_tasks, 1)
+    if instance.n_uavs <= fleet:
+        return instance
+    return dataclasses.replace(instance, n_uavs=fleet)
+
+
+def with_idle_uavs(solution: Solution, n_uavs: int) -> Solution:
+    """``solution`` with empty routes appended up to ``n_uavs`` routes."""
+    extra = n_uavs - len(solution.routes)
+    if extra <= 0:
+        return solution
+    ids = solution.route_task_ids
+    return dataclasses.replace(
+        solution,
+        routes=solution.routes + ((),) * extra,
+        route_lengths=solution.route_lengths + (0.0,) * extra,
+        route_task_ids=None if ids is None else ids + ((),) * extra,
+    )
+
+
 def solve(instances: list[Instance], options: SolveOptions) -> list[Solution]:
-    """Solve ``instances`` with ``options.method``, then polish and refine each solution."""
+    """Solve ``instances`` with ``options.method``, then polish and refine each solution.
+
+    A learned method solves the fleet its model was trained for (or refuses).
+    A classical one plans at most one UAV per task (:func:`planned_fleet`), with
+    a logged note when that leaves UAVs idle; every solution has ``n_uavs`` routes.
+    """
     options = resolved(options)
-    solutions = METHODS[options.method](instances, options)
-    if not options.polish and options.refine is None:
-        return solutions
-    return [post_search(i, s, options) for i, s in zip(instances, solutions, strict=True)]
+    work = instances
+    if options.method not in MODEL_METHODS:
+        work = [planned_fleet(i) for i in instances]
+        for given, planned in zip(instances, work, strict=True):
+            if planned is not given:
+                logger.warning(
+                    "instance %r: n_uavs is %d but it has %d task(s); %s plans %d route(s) "
+                    "and the other %d UAV(s) stay at the depot",
+                    given.name,
+                    given.n_uavs,
+                    given.n_tasks,
+                    options.method,
+                    planned.n_uavs,
+                    given.n_uavs - planned.n_uavs,
+                )
+    solutions = METHODS[options.method](work, options)
+    if options.polish or options.refine is not None:
+        solutions = [post_search(i, s, options) for i, s in zip(work, solutions, strict=True)]
+    return [with_idle_uavs(s, i.n_uavs) for i, s in zip(instances, solutions, strict=True)]

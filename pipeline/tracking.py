@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from models.problem.instance import InputError
+from models.errors import InputError
 from pipeline.its_schedule import Step
 
 #: MLflow accepts at most 100 params per log_batch call.

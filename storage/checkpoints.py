@@ -12,15 +12,14 @@ record, so a flipped bit in a tensor would load silently as a different weight;
 
 from __future__ import annotations
 
-import os
-import secrets
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from models.problem.instance import InputError
+from models.errors import InputError
+from models.files import atomic_write
 
 FORMAT = "dldrl-checkpoint/1"
 
@@ -33,22 +32,8 @@ class CheckpointError(InputError):
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     """Write ``payload`` to ``path`` atomically (temp file, fsync, rename)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
     data = {"format": FORMAT, **payload}
-    # Not tempfile.mkstemp: its 0600 mode would survive the rename (as in
-    # models.problem.io). A random suffix keeps concurrent writers apart.
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        with tmp.open("xb") as f:
-            torch.save(data, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return p
+    return atomic_write(path, lambda f: torch.save(data, f))
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:

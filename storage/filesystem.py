@@ -32,7 +32,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.fs as pafs
 
-from models.problem.instance import InputError
+from models.errors import InputError
 
 __all__ = [
     "StorageError",
@@ -59,7 +59,7 @@ _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]*$")
 class StorageError(InputError):
     """A store path, dataset or shard is missing, malformed or corrupt.
 
-    An :class:`~models.problem.instance.InputError` (so a ``ValueError``), so the
+    An :class:`~models.errors.InputError` (so a ``ValueError``), so the
     command line reports it with exit code 2 like a bad checkpoint."""
 
 

@@ -17,11 +17,12 @@ import numpy as np
 import torch
 
 from models.augment import N_SYMMETRIES, symmetry
+from models.errors import InputError
 from models.lower.attention_model import AttentionModel, routes_from_actions
 from models.lower.subproblems import Subproblem, SubproblemBatch, pad_subproblems
 from models.problem.batching import decode_plan, same_size_chunks
 from models.problem.checker import evaluate_routes, length_limit
-from models.problem.instance import InputError, Instance, Solution
+from models.problem.instance import Instance, Solution
 from models.problem.normalise import normalise
 
 

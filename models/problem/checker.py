@@ -33,7 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from models.problem.instance import InputError, Instance, Solution
+from models.errors import InputError
+from models.problem.instance import Instance, Solution
 
 Route = Sequence[int]
 

@@ -24,14 +24,19 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from models.errors import InputError
+
 FloatArray = npt.NDArray[np.float64]
 
 #: A user's task id: a string or an integer (never a bool).
 TaskId = str | int
 
 
-class InputError(ValueError):
-    """Bad user input. The message names the instance (or file) and the field."""
+#: The largest fleet an instance may name. Fleets larger than the task count are
+#: valid (the extra UAVs stay at the depot, and the classical solvers plan only as
+#: many routes as there are tasks, see :func:`pipeline.solvers.solve`); this bound
+#: only stops absurd sizes, which every solver would otherwise try to model.
+MAX_UAVS = 10_000
 
 
 @dataclass(frozen=True)
@@ -78,6 +83,11 @@ class Instance:
             raise InputError(f"{where}: field 'n_uavs' must be an integer, got {self.n_uavs!r}")
         if self.n_uavs < 1:
             raise InputError(f"{where}: field 'n_uavs' must be >= 1, got {self.n_uavs}")
+        if self.n_uavs > MAX_UAVS:
+            raise InputError(
+                f"{where}: field 'n_uavs' is {self.n_uavs}, more than the {MAX_UAVS} UAVs "
+                "an instance may have (every solver models each UAV explicitly)"
+            )
         d = float(self.max_distance)
         if not np.isfinite(d) or d <= 0:
             raise InputError(f"{where}: field 'max_distance' must be finite and > 0, got {d}")

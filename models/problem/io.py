@@ -27,7 +27,7 @@ Lines (one object per line, blank lines ignored). Writing uses JSON Lines for
 ``.jsonl`` paths and a JSON list otherwise.
 
 Parsing is strict because these files are user input: every problem raises
-:class:`~models.problem.instance.InputError` whose message names the file, the
+:class:`~models.errors.InputError` whose message names the file, the
 instance (index, name when it has one, and line for JSON Lines) and the field.
 Python's :mod:`json` accepts the non-standard ``NaN``/``Infinity`` literals (and
 turns ``1e999`` into ``inf``); those values reach the field checks below and are
@@ -38,7 +38,6 @@ job, not the parser's.
 
 from __future__ import annotations
 
-import errno
 import json
 import math
 import os
@@ -48,7 +47,9 @@ from typing import Any
 
 import numpy as np
 
-from models.problem.instance import InputError, Instance, Solution, check_task_ids
+from models.errors import InputError
+from models.files import atomic_write_text
+from models.problem.instance import Instance, Solution, check_task_ids
 
 PathLike = str | os.PathLike[str]
 
@@ -400,19 +401,7 @@ def _write_records(path: PathLike, records: Iterable[dict[str, Any]]) -> None:
     # allow_nan=False: NaN/Infinity are not JSON; other tools would reject the file.
     lines = [json.dumps(r, allow_nan=False) for r in records]
     text = "".join(line + "\n" for line in lines) if _is_jsonl(p) else _json_list(lines)
-    if p.is_dir():  # else the rename below would blame the temporary file
-        raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(p))
-    p.parent.mkdir(parents=True, exist_ok=True)
-    # Write then rename so an interrupted run never leaves a truncated file behind.
-    # (Not tempfile.mkstemp: its 0600 mode would survive the rename.)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    try:
-        with tmp.open("w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, p)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    atomic_write_text(p, text)  # an interrupted run never leaves a truncated file
 
 
 def _json_list(lines: list[str]) -> str:

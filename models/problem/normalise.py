@@ -20,8 +20,9 @@ import dataclasses
 
 import numpy as np
 
+from models.errors import InputError
 from models.problem.checker import evaluate_routes
-from models.problem.instance import InputError, Instance, Solution
+from models.problem.instance import Instance, Solution
 
 
 def normalise(instance: Instance) -> tuple[Instance, float]:

@@ -14,13 +14,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, Generic
 
 import numpy as np
 import torch
 from torch import nn
 
+from models.precision import autocast, resolve_precision
 from models.training.baselines import Baseline
 from models.training.protocols import BatchT, Dataset
 
@@ -56,7 +57,6 @@ class EpochStats:
     baseline_updated: bool
     baseline_p_value: float | None
     candidate_cost: float | None
-    baseline_cost: float | None
 
     def metrics(self, prefix: str) -> dict[str, float]:
         """Namespaced scalar metrics, e.g. ``lower/cost``, ``baseline/p_value``."""
@@ -74,9 +74,6 @@ class EpochStats:
             m[f"{prefix}/candidate_eval_cost"] = self.candidate_cost
         return m
 
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
 
 BatchCallback = Callable[[int, int, float], None]  # (batches done, batches total, cost)
 
@@ -92,6 +89,7 @@ class ReinforceTrainer(Generic[BatchT]):
         forward: nn.Module | None = None,
         rank: int = 0,
         world: int = 1,
+        precision: str = "fp32",
     ) -> None:
         """``parameters`` defaults to all of the policy's; the upper layer passes only
         its own so that the frozen lower model is not in the optimiser.
@@ -100,6 +98,11 @@ class ReinforceTrainer(Generic[BatchT]):
         itself; a data-parallel learner passes the policy wrapped in
         DistributedDataParallel, with its ``rank`` among ``world`` replicas. The
         baseline and the checkpoints always see the unwrapped policy.
+
+        ``precision`` (``auto``, ``fp32`` or ``bf16``, see :mod:`models.precision`)
+        is the autocast of every forward pass the trainer runs: the training
+        rollouts and the baseline's rollouts. The loss, its backward and the
+        optimiser step are always fp32.
         """
         if not 0 <= rank < world:
             raise ValueError(f"rank {rank} must be in 0..{world - 1}")
@@ -115,6 +118,8 @@ class ReinforceTrainer(Generic[BatchT]):
             self.optimizer, lambda epoch: decay**epoch
         )
         device = next(policy.parameters()).device
+        self.precision = resolve_precision(precision, device)
+        self._device = device
         self.generator = torch.Generator(device=device)
         # Replicas sample different solutions for their different rows.
         self.generator.manual_seed(seed + 7919 * rank)
@@ -153,7 +158,8 @@ class ReinforceTrainer(Generic[BatchT]):
         sum_cost = sum_loss = sum_norm = 0.0
         n_rows = n_batches = 0
         for dataset in chunks:
-            precomputed = self.baseline.prepare_epoch(dataset, batch_size)
+            with autocast(self.precision, self._device):
+                precomputed = self.baseline.prepare_epoch(dataset, batch_size)
             self.policy.train()  # the baseline's greedy rollout may have set eval mode
             order = self.shuffle_rng.permutation(len(dataset))
             chunk_batches = math.ceil(len(order) / batch_size)
@@ -168,7 +174,8 @@ class ReinforceTrainer(Generic[BatchT]):
                 if on_batch is not None:
                     on_batch(k + 1, chunk_batches, c)
             n_rows += len(order)
-        report = self.baseline.epoch_end(self.policy, self.epoch)
+        with autocast(self.precision, self._device):
+            report = self.baseline.epoch_end(self.policy, self.epoch)
         self.scheduler.step()
         stats = EpochStats(
             epoch=self.epoch,
@@ -181,7 +188,6 @@ class ReinforceTrainer(Generic[BatchT]):
             baseline_updated=report.updated,
             baseline_p_value=report.p_value,
             candidate_cost=report.candidate_cost,
-            baseline_cost=report.baseline_cost,
         )
         self.epoch += 1
         return stats
@@ -198,8 +204,9 @@ class ReinforceTrainer(Generic[BatchT]):
         if self.world > 1:
             idx = idx[self.rank :: self.world]
         batch = dataset.batch(idx)
-        rollout = self.forward(batch, "sample", self.baseline.samples, self.generator)
-        cost, ll = rollout.cost, rollout.log_likelihood
+        with autocast(self.precision, self._device):
+            rollout = self.forward(batch, "sample", self.baseline.samples, self.generator)
+        cost, ll = rollout.cost, rollout.log_likelihood.float()
         bl = self.baseline.eval(
             cost, None if precomputed is None else precomputed[torch.from_numpy(idx)]
         )

@@ -147,21 +147,20 @@ class AllocationPolicy(nn.Module):
     def score(self, tasks: Tensor, uav: Tensor) -> Tensor:
         """Log p of every step of a given allocation, all steps at once.
 
-        tasks: [BS, N, d]; uav: [BS, N]. Returns [BS, N]. The context of step t is the
-        max over tasks j < t of each UAV, a shifted cumulative max along the task
-        axis; this is what makes training cost one batched pass instead of N
-        sequential ones with a long autograd chain.
+        tasks: [BS, N, d]; uav: [BS, N]. Returns [BS, N]. The context of step t is,
+        channel by channel, the max over the tasks j < t of each UAV. Which task
+        holds each max does not depend on the weights being trained, so it is found
+        without autograd (:func:`context_sources`) and the contexts are a gather of
+        the task embeddings: one batched pass instead of N sequential ones, and
+        without a cumulative max over [BS, V, N, d] in the autograd graph (that
+        cummax was a quarter of an upper training step).
         """
         bs, n, d = tasks.shape
         v = self.n_uavs
-        mine = nn.functional.one_hot(uav, v).bool().transpose(1, 2)[..., None]  # [BS,V,N,1]
-        seq = torch.where(mine, tasks[:, None], torch.full_like(tasks[:, None], float("-inf")))
-        running = seq.cummax(dim=2).values  # max over j <= t
-        before = torch.cat(
-            [torch.full_like(running[:, :, :1], float("-inf")), running[:, :, :-1]], dim=2
-        )  # max over j < t
-        context = torch.where(torch.isinf(before), torch.zeros_like(before), before)
-        context = context.transpose(1, 2).reshape(bs, n, v * d)
+        with torch.no_grad():
+            source = context_sources(tasks.detach(), uav, v)  # [BS, N*V, d] in 0..N
+        padded = torch.cat([tasks, tasks.new_zeros(bs, 1, d)], dim=1)  # row N: no task
+        context = padded.gather(1, source).view(bs, n, v * d)
         logp = self._contexts_to_logp(context, self._task_term(tasks))  # [BS, N, V]
         return logp.gather(2, uav[..., None]).squeeze(2)
 
@@ -203,8 +202,38 @@ class AllocationPolicy(nn.Module):
         b, n, _ = tasks.shape
         if samples > 1:
             tasks = tasks.repeat_interleave(samples, dim=0)
-        with torch.no_grad():
-            uav, logp = self.decode_sequential(tasks.detach(), decode, generator)
+        # The N small sequential steps gain nothing from bf16 (their matmuls are too
+        # small), and fp32 keeps the sampled actions independent of an autocast the
+        # caller may have around the encoder and the re-scoring.
+        with torch.no_grad(), torch.autocast(tasks.device.type, enabled=False):
+            uav, logp = self.decode_sequential(tasks.detach().float(), decode, generator)
         if torch.is_grad_enabled() and n > 0:
             logp = self.score(tasks, uav)
         return Allocation(uav=uav.view(b, samples, n), log_likelihood=logp.sum(1).view(b, samples))
+
+
+def context_sources(tasks: Tensor, uav: Tensor, n_uavs: int) -> Tensor:
+    """Which task holds each channel of each UAV's context, before every step.
+
+    tasks: [BS, N, d]; uav: [BS, N]. Returns int64 [BS, N*V, d]: entry (b, t*V+u, c)
+    is the j < t with uav[b, j] = u whose tasks[b, j, c] is largest (the first such
+    j on ties), or N where UAV u has no task before step t (its context is zero).
+
+    A loop over the N steps on [BS*V, d] states, which is cheap next to the
+    [BS, N, V, d] tensors it indexes.
+    """
+    bs, n, d = tasks.shape
+    v = n_uavs
+    best = tasks.new_full((bs * v, d), float("-inf"))
+    source = torch.full((bs * v, d), n, dtype=torch.long, device=tasks.device)
+    first = torch.arange(bs, device=tasks.device) * v
+    out = torch.empty(n, bs * v, d, dtype=torch.long, device=tasks.device)
+    for t in range(n):
+        out[t] = source
+        at = first + uav[:, t]
+        task = tasks[:, t]
+        mine = best.index_select(0, at)
+        better = task > mine
+        best.index_copy_(0, at, torch.where(better, task, mine))
+        source.index_copy_(0, at, torch.where(better, t, source.index_select(0, at)))
+    return out.view(n, bs, v, d).permute(1, 0, 2, 3).reshape(bs, n * v, d)

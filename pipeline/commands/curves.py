@@ -20,7 +20,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from models.problem.instance import InputError
+from models.errors import InputError
 from pipeline.commands.argtypes import int_at_least
 from pipeline.its_schedule import ITSConfig, its_schedule
 from pipeline.plots.curves import CURVE_METRICS, curves_figure, phase_spans

@@ -6,7 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
-from models.problem.instance import InputError
+from models.errors import InputError
 from pipeline.commands.argtypes import int_at_least
 from pipeline.config import ITSRunConfig, flatten, load_config
 from pipeline.its_schedule import its_schedule

@@ -12,8 +12,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from models.errors import InputError
 from models.problem.checker import check_solution
-from models.problem.instance import InputError
 from models.problem.io import load_instances, load_solutions
 from pipeline.commands.argtypes import int_at_least
 from pipeline.plots.routes import MAX_PANELS, route_figure

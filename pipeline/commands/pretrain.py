@@ -6,7 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from models.problem.instance import InputError
+from models.errors import InputError
 from pipeline.commands.argtypes import positive_float
 from pipeline.config import PretrainConfig, load_config
 

@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from models.problem.instance import InputError
+from models.errors import InputError
 
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints"
 

@@ -9,8 +9,9 @@ from pathlib import Path
 from baselines.milp import DEFAULT_MAX_TASKS as MILP_MAX_TASKS
 from baselines.milp import DEFAULT_TIME_LIMIT as MILP_TIME_LIMIT
 from baselines.pyvrp_solver import LOCAL_SEARCH_SUFFIX, refine_suffix
+from models.errors import InputError
 from models.precision import PRECISIONS
-from models.problem.instance import InputError, label_routes
+from models.problem.instance import label_routes
 from models.problem.io import load_instances, save_solutions
 from pipeline.commands.argtypes import int_at_least, positive_float
 from pipeline.config import require_device

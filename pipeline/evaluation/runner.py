@@ -28,7 +28,6 @@ import json
 import logging
 import math
 import multiprocessing
-import os
 import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
@@ -38,9 +37,11 @@ from typing import Any
 
 from tqdm import tqdm
 
+from models.errors import InputError
+from models.files import atomic_write_text
 from models.problem.checker import check_solution
 from models.problem.generate import generate_instances
-from models.problem.instance import InputError, Instance, Solution
+from models.problem.instance import Instance, Solution
 from models.problem.io import load_instances, save_solutions
 from pipeline.evaluation.grid import Column, GridConfig
 
@@ -242,14 +243,7 @@ def solve_batch(
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(json.dumps(data, indent=1, allow_nan=True) + "\n", encoding="utf-8")
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, json.dumps(data, indent=1, allow_nan=True) + "\n")
 
 
 @dataclass

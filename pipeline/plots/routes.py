@@ -21,8 +21,9 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from models.errors import InputError
 from models.problem.checker import check_solution
-from models.problem.instance import InputError, Instance, Solution
+from models.problem.instance import Instance, Solution
 
 #: ``--all`` draws at most this many instances (one small axes each).
 MAX_PANELS = 12

@@ -19,9 +19,10 @@ import pytest
 
 from baselines.milp import check_size, solve_milp
 from baselines.ortools_solver import solve_ortools
+from models.errors import InputError
 from models.problem.checker import check_solution
 from models.problem.generate import generate_instances
-from models.problem.instance import InputError, Instance, Solution
+from models.problem.instance import Instance, Solution
 from models.problem.io import load_solutions, save_instances
 from pipeline import solvers
 from pipeline.cli import main

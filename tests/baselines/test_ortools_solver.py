@@ -9,8 +9,9 @@ import pytest
 
 from baselines.common import DIST_SCALE, candidate_tasks, integer_prizes, scaled_distances
 from baselines.ortools_solver import solve_ortools
+from models.errors import InputError
 from models.problem.checker import check_solution, route_length
-from models.problem.instance import InputError, Instance
+from models.problem.instance import Instance
 
 
 @pytest.mark.parametrize("seed", range(10))

@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 import torch
 
+from models.errors import InputError
 from models.lower.attention_model import AttentionModel, LowerModelConfig, routes_from_actions
 from models.lower.solve import solve_single_uav
 from models.lower.subproblems import Subproblem, pad_subproblems, uniform_batch
 from models.problem.checker import check_solution
 from models.problem.generate import uniform_coords
-from models.problem.instance import InputError, Instance
+from models.problem.instance import Instance
 
 SMALL = LowerModelConfig(embed_dim=32, n_heads=4, n_layers=2, ff_hidden=64)
 

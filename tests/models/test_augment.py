@@ -17,10 +17,11 @@ from models.augment import (
     to_original_ids,
 )
 from models.dldrl import solve_dldrl
+from models.errors import InputError
 from models.lower.attention_model import AttentionModel, LowerModelConfig
 from models.problem.checker import check_all, route_length
 from models.problem.generate import generate_instances
-from models.problem.instance import InputError, Instance
+from models.problem.instance import Instance
 
 CORNERS = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=torch.float64)
 

@@ -10,8 +10,8 @@ import models.dldrl as dldrl
 from models.dldrl import solve_dldrl
 from models.lower.attention_model import AttentionModel, LowerModelConfig
 from models.precision import (
-    bf16_inference_supported,
-    inference_autocast,
+    autocast,
+    bf16_supported,
     resolve_precision,
 )
 from models.problem.checker import check_all
@@ -26,10 +26,10 @@ def _cpuinfo(tmp_path, flags: str) -> str:
 
 
 def test_bf16_is_detected_from_the_cpu_flags(tmp_path):
-    assert bf16_inference_supported("cpu", _cpuinfo(tmp_path, "avx512f amx_bf16 amx_tile"))
-    assert bf16_inference_supported("cpu", _cpuinfo(tmp_path, "avx512_bf16"))
-    assert not bf16_inference_supported("cpu", _cpuinfo(tmp_path, "avx2 avx512f"))
-    assert not bf16_inference_supported("cpu", str(tmp_path / "missing"))
+    assert bf16_supported("cpu", _cpuinfo(tmp_path, "avx512f amx_bf16 amx_tile"))
+    assert bf16_supported("cpu", _cpuinfo(tmp_path, "avx512_bf16"))
+    assert not bf16_supported("cpu", _cpuinfo(tmp_path, "avx2 avx512f"))
+    assert not bf16_supported("cpu", str(tmp_path / "missing"))
 
 
 def test_resolve_precision(monkeypatch):
@@ -38,20 +38,20 @@ def test_resolve_precision(monkeypatch):
     monkeypatch.setenv("DLDRL_BF16", "0")
     assert resolve_precision("auto", "cpu") == "fp32"
     monkeypatch.delenv("DLDRL_BF16")
-    expected = "bf16" if bf16_inference_supported("cpu") else "fp32"
+    expected = "bf16" if bf16_supported("cpu") else "fp32"
     assert resolve_precision("auto", "cpu") == expected
     with pytest.raises(ValueError, match="precision"):
         resolve_precision("fp16", "cpu")
 
 
-def test_inference_autocast_casts_matmuls_only_in_bf16():
+def test_autocast_casts_matmuls_only_in_bf16():
     x = torch.randn(4, 8)
     w = torch.randn(8, 3)
-    with inference_autocast("bf16", "cpu"):
+    with autocast("bf16", "cpu"):
         assert (x @ w).dtype == torch.bfloat16
         d = torch.rand(4, 2, dtype=torch.float64)
         assert (d - d[:1]).norm(dim=-1).dtype == torch.float64  # lengths stay float64
-    with inference_autocast("fp32", "cpu"):
+    with autocast("fp32", "cpu"):
         assert (x @ w).dtype == torch.float32
 
 

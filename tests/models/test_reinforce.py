@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import pytest
 import torch
 
-from models.lower.attention_model import LowerModelConfig
-from models.training.baselines import greedy_costs
-from models.training.reinforce import OptimConfig
+from models.dldrl import DLDRLPolicy
+from models.lower.attention_model import AttentionModel, LowerModelConfig
+from models.training.baselines import ExponentialBaseline, greedy_costs
+from models.training.reinforce import OptimConfig, ReinforceTrainer
+from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
+from models.upper.dataset import UniformInstanceDataset
 from pipeline.config import BaselineConfig, PretrainConfig, ProblemConfig, TrainConfig
 from pipeline.pretrain_lower import LowerPretrainer, run_pretraining
 from storage.checkpoints import load_checkpoint
@@ -92,3 +96,29 @@ def test_tiny_training_improves_greedy_objective():
     # Kool's AM reaches 10.27 on OP20; a random feasible route gets far less.
     assert after >= before + 1.0, (before, after)
     assert after >= 6.5, (before, after)
+
+
+def test_bf16_trainer_keeps_fp32_weights_and_learns_finite_steps() -> None:
+    torch.manual_seed(0)
+    policy = DLDRLPolicy(AllocationPolicy(UpperModelConfig(2)), AttentionModel())
+    before = [p.detach().clone() for p in policy.trainable_parameters()]
+    trainer: ReinforceTrainer[object] = ReinforceTrainer(
+        policy,
+        ExponentialBaseline(),
+        OptimConfig(1e-3),
+        seed=0,
+        parameters=policy.trainable_parameters(),
+        precision="bf16",
+    )
+    assert trainer.precision == "bf16"
+    stats = trainer.train_epoch(UniformInstanceDataset.generate(10, 8, 0), 4)
+    assert math.isfinite(stats.loss)
+    assert math.isfinite(stats.grad_norm)
+    after = list(policy.trainable_parameters())
+    assert all(p.dtype == torch.float32 for p in after)
+    assert any(not torch.equal(a, b) for a, b in zip(after, before, strict=True))
+
+
+def test_trainer_rejects_an_unknown_precision() -> None:
+    with pytest.raises(ValueError, match="precision"):
+        ReinforceTrainer(AttentionModel(), ExponentialBaseline(), OptimConfig(), 0, precision="fp8")

@@ -346,13 +346,11 @@ def test_usage_errors_and_help(capsys: pytest.CaptureFixture[str]) -> None:
     assert "check" in out
 
 
-def test_missing_command_modules_are_skipped(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-) -> None:
-    assert cli.COMMANDS[:2] == ["generate", "check"]
-    monkeypatch.setattr(cli, "COMMANDS", ["generate", "no_such_command", "check"])
+def test_every_command_module_is_registered(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--help"]) == 0
-    assert "no_such_command" not in capsys.readouterr().out
+    out = capsys.readouterr().out
+    for name in cli.COMMANDS:
+        assert name in out
 
 
 def test_a_broken_command_module_is_not_hidden(monkeypatch: pytest.MonkeyPatch) -> None:

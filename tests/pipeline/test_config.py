@@ -12,8 +12,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from models.errors import InputError
 from models.lower.attention_model import LowerModelConfig
-from models.problem.instance import InputError
 from models.training.reinforce import OptimConfig
 from pipeline.config import (
     BaselineConfig,

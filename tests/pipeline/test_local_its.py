@@ -13,8 +13,9 @@ from models.problem.checker import check_all
 from models.problem.generate import generate_instances
 from pipeline.config import ConfigError, ITSRunConfig, from_dict, load_config
 from pipeline.its_schedule import its_schedule
+from pipeline.layer_training import build_models
 from pipeline.local_its import ITSRun, run_its_local
-from storage.checkpoints import load_checkpoint
+from storage.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
 
@@ -145,7 +146,6 @@ def test_tiny_config_is_what_the_docs_say():
 
 def test_a_dldrl_checkpoint_can_seed_another_runs_lower_layer(full_micro_run, tmp_path):
     # U6 training starts its lower layer from the U4 model's (configs/its_u6_n80_cpu.toml).
-    from pipeline.layer_training import build_models
     from pipeline.pretrain_lower import load_lower_model
 
     run, path = full_micro_run
@@ -159,3 +159,43 @@ def test_a_dldrl_checkpoint_can_seed_another_runs_lower_layer(full_micro_run, tm
     _, seeded = build_models(cfg, load_init=True)
     for name, value in run.lower.state_dict().items():
         torch.testing.assert_close(seeded.state_dict()[name], value, rtol=0, atol=0)
+
+
+def test_a_dldrl_checkpoint_can_seed_another_runs_upper_layer(full_micro_run, tmp_path):
+    # U4-N200 fine-tunes from the U4-N80 model (configs/its_u4_n200_cpu.toml).
+    run, path = full_micro_run
+    bigger = {**MICRO, "problem": {"n_tasks": 12, "n_uavs": 2}}
+    cfg = dataclasses.replace(from_dict(ITSRunConfig, bigger), upper_init=str(path))
+    upper, _ = build_models(cfg, load_init=True)
+    for name, value in run.upper.state_dict().items():
+        torch.testing.assert_close(upper.state_dict()[name], value, rtol=0, atol=0)
+    fresh, _ = build_models(cfg, load_init=False)
+    assert not all(torch.equal(fresh.state_dict()[k], v) for k, v in run.upper.state_dict().items())
+
+
+def test_upper_init_must_fit_the_upper_model(full_micro_run):
+    _, path = full_micro_run
+    other = {**MICRO, "problem": {"n_tasks": 8, "n_uavs": 3}}
+    other["upper_model"] = {**MICRO["upper_model"], "n_uavs": 3}
+    cfg = dataclasses.replace(from_dict(ITSRunConfig, other), upper_init=str(path))
+    with pytest.raises(CheckpointError, match=r"upper_init .* differs"):
+        build_models(cfg, load_init=True)
+
+
+def test_upper_init_must_be_a_dldrl_checkpoint(tmp_path):
+    lower_only = tmp_path / "lower.pt"
+    save_checkpoint(lower_only, {"layer": "lower"})
+    cfg = dataclasses.replace(from_dict(ITSRunConfig, MICRO), upper_init=str(lower_only))
+    with pytest.raises(CheckpointError, match="not a DL-DRL checkpoint"):
+        build_models(cfg, load_init=True)
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "configs").glob("its_*.toml")), ids=str)
+def test_every_shipped_its_config_loads(path):
+    cfg = load_config(path, ITSRunConfig)
+    assert cfg.precision == "auto"
+
+
+def test_precision_is_validated():
+    with pytest.raises(ValueError, match="precision must be one of"):
+        from_dict(ITSRunConfig, {**MICRO, "precision": "fp16"})

@@ -95,3 +95,16 @@ def test_ray_cluster_block_runs_as_written(tracking_uri: str, tmp_path: Path) ->
     progress = json.loads((runs[0] / "progress.json").read_text())
     assert progress["status"] == "finished"
     assert progress["cursor"] == progress["total_steps"]
+
+
+def test_bench_block_runs_as_written(clone_dir: Path) -> None:
+    commands = readme_block("bench")
+    assert len(commands) == 2
+    for command, layer in zip(commands, ("upper", "lower"), strict=True):
+        proc = subprocess.run(
+            ["bash", "-c", command], cwd=clone_dir, capture_output=True, text=True, timeout=300
+        )
+        assert proc.returncode == 0, f"{command}\n{proc.stdout}\n{proc.stderr}"
+        result = json.loads(proc.stdout.strip().splitlines()[-1])
+        assert result["layer"] == layer
+        assert {"fast_inst_per_s", "reference_inst_per_s", "threads", "bf16"} <= set(result)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from mlflow import MlflowClient
 
-from models.problem.instance import InputError
+from models.errors import InputError
 from pipeline.config import ITSRunConfig, flatten, from_dict
 from pipeline.its_schedule import its_schedule
 from pipeline.local_its import run_its_local

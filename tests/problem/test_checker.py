@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from models.errors import InputError
 from models.problem.checker import (
     CheckResult,
     check_all,
@@ -17,7 +18,7 @@ from models.problem.checker import (
     length_limit,
     route_length,
 )
-from models.problem.instance import InputError, Instance, Solution
+from models.problem.instance import Instance, Solution
 
 # Depot (0,0), tasks (3,4) and (3,-4): 3-4-5 triangles, so every length is exact.
 #   [0]    : 5 + 5          = 10

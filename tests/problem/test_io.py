@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from models.errors import InputError
 from models.problem.generate import generate_instances
-from models.problem.instance import InputError, Instance, Solution
+from models.problem.instance import Instance, Solution
 from models.problem.io import (
     instance_from_dict,
     instance_to_dict,

@@ -7,8 +7,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from models.errors import InputError
 from models.problem.checker import check_solution, evaluate_routes, route_length
-from models.problem.instance import InputError, Instance, Solution
+from models.problem.instance import Instance, Solution
 from models.problem.normalise import normalise, restore_solution
 
 

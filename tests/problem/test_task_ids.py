@@ -8,8 +8,9 @@ import pickle
 import numpy as np
 import pytest
 
+from models.errors import InputError
 from models.problem.checker import check_solution
-from models.problem.instance import InputError, Instance, Solution, label_routes
+from models.problem.instance import Instance, Solution, label_routes
 from models.problem.io import (
     instance_from_dict,
     instance_to_dict,

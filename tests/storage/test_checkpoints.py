@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 import torch
 
-from models.problem.instance import InputError
+from models.errors import InputError
 from storage.checkpoints import FORMAT, CheckpointError, load_checkpoint, save_checkpoint
 
 # A tensor whose bytes are easy to find in the file, so a test can damage exactly them.
