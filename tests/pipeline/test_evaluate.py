@@ -27,6 +27,7 @@ from pipeline import solvers
 from pipeline.cli import main
 from pipeline.config import ITSRunConfig, from_dict, to_dict
 from pipeline.evaluation import runner
+from pipeline.evaluation.grid import load_grid
 from pipeline.evaluation.report import gaps
 from pipeline.evaluation.runner import CellResult
 from storage.checkpoints import save_checkpoint
@@ -423,3 +424,9 @@ def test_bad_search_keys_name_the_entry(tmp_path, body, message):
     assert code == 2
     assert "methods[0] (ortools)" in err
     assert message in err
+
+
+@pytest.mark.parametrize("path", sorted((TINY.parent).glob("*.toml")), ids=lambda p: p.name)
+def test_every_shipped_grid_loads(path: Path) -> None:
+    grid = load_grid(path)
+    assert grid.columns
