@@ -72,7 +72,7 @@ def main() -> None:
         greedy = greedy_rate(args.model, args.device, precision)
         upper_s = EPOCH / step + (EPOCH + CHALLENGE) / greedy
         lower = measure_step("lower", 80, 4, 512, precision, 3, args.device).inst_per_s
-        gen = generation_rate(args.model, args.device)  # always fp32 (see lower_data)
+        gen = generation_rate(args.model, args.device)  # fp32 always: see lower_data
         for part, seconds, rate in (
             ("upper training", upper_s, EPOCH / upper_s),
             ("lower training", EPOCH / lower, lower),
@@ -80,7 +80,7 @@ def main() -> None:
         ):
             row = {
                 "part": part,
-                "precision": used,
+                "precision": "fp32" if part == "lower data generation" else used,
                 "inst_per_s": round(rate, 1),
                 "min_per_1.28M": round(seconds / 60, 1),
                 "paper_min_per_1.28M": PAPER_MIN[part],

@@ -20,7 +20,9 @@ import argparse
 import dataclasses
 import logging
 import os
+import socket
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from datetime import UTC, datetime
@@ -121,11 +123,30 @@ def _already_finished(store: str, run_id: str, config: ITSRunConfig) -> bool:
     )
 
 
+def cluster_file_is_live(temp_root: str | None = None) -> bool:
+    """Whether the cluster that ``address="auto"`` would join is listening.
+
+    Ray finds it through ``<temp>/ray/ray_current_cluster``, a file a killed head
+    leaves behind; joining its dead address retries for minutes with pages of
+    connection warnings, so a stale file counts as no cluster.
+    """
+    root = temp_root or os.environ.get("RAY_TMPDIR") or tempfile.gettempdir()
+    try:
+        text = (Path(root) / "ray" / "ray_current_cluster").read_text(encoding="utf-8")
+        host, _, port = text.strip().rpartition(":")
+        with socket.create_connection((host, int(port)), timeout=1.0):
+            return True
+    except (OSError, ValueError):
+        return False
+
+
 def connect(address: str) -> None:
     import ray
 
     if ray.is_initialized():
         return
+    if address == "auto" and not os.environ.get("RAY_ADDRESS") and not cluster_file_is_live():
+        address = "local"
     if address != "local":
         try:
             ray.init(address=address, logging_level=logging.WARNING, log_to_driver=True)
