@@ -261,9 +261,20 @@ def list_models(tracking_uri: str | None = None) -> list[dict[str, Any]]:
 
 
 def describe_models(tracking_uri: str | None = None) -> str:
+    """One entry per registered model: its aliased versions, or else its newest one.
+
+    Not every version: a registry that a demo or a training loop has filled with
+    dozens of versions would bury the one a user should pick.
+    """
     rows = list_models(tracking_uri)
     if not rows:
         return "no models are registered"
+    shown = []
+    for name in dict.fromkeys(r["name"] for r in rows):
+        versions = [r for r in rows if r["name"] == name]
+        aliased = [r for r in versions if r["aliases"]]
+        shown += aliased or [max(versions, key=lambda r: int(r["version"]))]
+    rows = shown
     return "; ".join(
         f"models:/{r['name']}/{r['version']}"
         + (f" (@{', @'.join(r['aliases'])})" if r["aliases"] else "")

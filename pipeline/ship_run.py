@@ -24,6 +24,7 @@ from typing import Any
 import torch
 
 from models.errors import InputError
+from storage.checkpoints import load_checkpoint
 from storage.progress import load_progress, run_dir, run_model_path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -95,21 +96,32 @@ def ship(
     out: Path,
     device: str,
     trained_by: str,
+    stopped: bool = False,
 ) -> dict[str, Any]:
+    """Copy run ``run`` into ``out``. ``stopped`` accepts a run that was stopped
+    before its schedule ended: its exported model is then its last registered
+    version, shipped with that version's history (the metadata says which step)."""
     root = str(store.resolve())
     record = load_progress(root, run)  # StorageError is an InputError
     if record is None:
         raise InputError(f"--run {run}: no progress record under {run_dir(root, run)}")
     progress = record.to_json()
-    if progress["status"] != "finished":
+    if progress["status"] != "finished" and not stopped:
         raise InputError(
             f"--run {run}: status is {progress['status']!r} at step "
-            f"{progress['cursor']}/{progress['total_steps']}; resume it until it finishes"
+            f"{progress['cursor']}/{progress['total_steps']}; resume it until it finishes "
+            "(or pass --stopped to ship it as it stands)"
         )
     model = Path(run_model_path(root, run))
     if not model.is_file():
         raise InputError(f"--run {run}: finished but has no exported model at {model}")
+    if progress["status"] != "finished":
+        # The exported model of a stopped run is its last registered version: ship
+        # what that checkpoint holds, with its own history, not the record's.
+        ckpt = load_checkpoint(model)
+        progress = {**progress, **{k: ckpt[k] for k in ("history", "wall_s", "cursor")}}
     meta = metadata(progress, name, config_file, device, trained_by)
+    meta["steps_done"] = f"{progress['cursor']} of {progress['total_steps']}"
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(model, out / f"{name}.pt")
     (out / f"{name}.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
@@ -133,11 +145,16 @@ def main(argv: list[str] | None = None) -> int:
         default="pipeline/run_its.py (embedded local Ray: coordinator, 1 rollout worker, "
         "2 learners)",
     )
+    p.add_argument(
+        "--stopped",
+        action="store_true",
+        help="ship a run that was stopped before its schedule ended, as it stands",
+    )
     args = p.parse_args(argv)
     try:
         meta = ship(
             args.store, args.run, args.name, args.config_file, args.out, args.device,
-            args.trained_by,
+            args.trained_by, args.stopped,
         )  # fmt: skip
     except InputError as exc:
         print(f"ship_run: error: {exc}", file=sys.stderr)

@@ -10,6 +10,8 @@ from models.problem.checker import check_all
 from models.problem.io import load_instances, load_solutions
 from pipeline.cli import main as dldrl
 from pipeline.commands.register import SHIPPED, shipped_models
+from pipeline.registry import describe_models, list_models
+from storage.checkpoints import load_checkpoint, save_checkpoint
 
 
 def test_every_shipped_model_has_metadata_and_a_checkpoint() -> None:
@@ -78,3 +80,18 @@ def test_shipped_models_register_once_and_solve_by_alias(
 
     assert _solve(inst, "models:/dldrl-u9-n80@champion", sol) == 2
     assert "not in the registry" in capsys.readouterr().err
+
+
+def test_the_model_list_shows_the_version_to_use_not_every_version(
+    tracking_uri: str, tmp_path: Path
+) -> None:
+    shipped = load_checkpoint(SHIPPED / "dldrl-u4-n80.pt")
+    shipped.pop("format")
+    for k in range(3):  # three different files: three versions of one model
+        path = save_checkpoint(tmp_path / f"v{k}.pt", {**shipped, "note": k})
+        argv = ["register", str(path), "--name", "dldrl-many", "--tracking-uri", tracking_uri]
+        assert dldrl(argv) == 0
+    assert len([r for r in list_models(tracking_uri) if r["name"] == "dldrl-many"]) == 3
+    text = describe_models(tracking_uri)
+    assert text.count("dldrl-many") == 1
+    assert "models:/dldrl-many/3 (@champion)" in text
