@@ -87,8 +87,8 @@ def ratio() -> None:
     import torch
 
     from pipeline.config import ITSRunConfig, load_config, to_dict
-    from pipeline.coordinator import shard_plan
     from pipeline.its_schedule import its_schedule
+    from pipeline.shard_plan import shard_plan
     from workers.learner import Learner
 
     cfg = load_config(CPU_CONFIG, ITSRunConfig)

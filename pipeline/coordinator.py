@@ -31,7 +31,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
-import math
 import posixpath
 import time
 from collections.abc import Callable
@@ -43,10 +42,12 @@ from ray.exceptions import GetTimeoutError, RayActorError
 
 from pipeline.config import ITSRunConfig, from_dict, to_dict
 from pipeline.its_schedule import Step, its_schedule
-from pipeline.layer_training import solver_payload, upper_epoch_seed
-from pipeline.lower_data import ShardSpec, plan_shards
+from pipeline.layer_training import solver_payload
+from pipeline.lower_data import ShardSpec
+from pipeline.shard_plan import dataset_id, shard_plan, slice_shards
 from storage.checkpoints import save_checkpoint
-from storage.manifest import DatasetWriter, load_manifest
+from storage.datasets import DatasetWriter
+from storage.manifest import load_manifest
 from storage.progress import RunProgress, load_progress, run_data_root, run_dir, save_progress
 from storage.subset_store import SUBSETS
 from workers.learner import Learner
@@ -60,37 +61,6 @@ CALL_TIMEOUT_S = 3600.0
 
 class PipelineError(RuntimeError):
     """The run cannot go on (e.g. a shard failed on every retry)."""
-
-
-def dataset_id(epoch: int) -> str:
-    return f"lower-e{epoch:05d}"
-
-
-def shard_plan(config: ITSRunConfig, step: Step) -> list[ShardSpec]:
-    """The shards of the lower dataset of ``step.epoch``.
-
-    Intensive phases use V*epoch_size subsets (``epoch_size`` instances, one slice
-    per lower epoch); alternate phases need only ``epoch_size`` subsets, so only
-    ``ceil(epoch_size / V)`` instances are rolled out. There are at least as many
-    shards as slices, so every slice is a whole number of shards.
-    """
-    p, pc = config.problem, config.pipeline
-    n_slices = config.its.continuous_epochs if step.phase == "intensive" else 1
-    count = (
-        config.upper.epoch_size
-        if step.phase == "intensive"
-        else math.ceil(config.lower.epoch_size / p.n_uavs)
-    )
-    count = min(count, config.upper.epoch_size)
-    per_shard = max(1, min(pc.shard_instances, math.ceil(count / n_slices)))
-    return plan_shards(
-        upper_epoch_seed(config, step.epoch),
-        count,
-        per_shard,
-        p.n_tasks,
-        p.max_distance,
-        config.lower_data_decode,
-    )
 
 
 def _check_kept_shards(writer: DatasetWriter[Any], specs: list[ShardSpec]) -> None:
@@ -109,12 +79,6 @@ def _check_kept_shards(writer: DatasetWriter[Any], specs: list[ShardSpec]) -> No
                 f"instances {rec.instance_range} of seed {rec.seed}, but this run plans "
                 f"{planned[1]} of seed {planned[0]}; it belongs to another run or config"
             )
-
-
-def slice_shards(n_shards: int, step: Step) -> list[int]:
-    lo = n_shards * step.slice_index // step.n_slices
-    hi = n_shards * (step.slice_index + 1) // step.n_slices
-    return list(range(lo, hi))
 
 
 @dataclass

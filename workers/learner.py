@@ -28,7 +28,7 @@ from models.lower.subproblems import SubproblemBatch
 from pipeline.config import ITSRunConfig, from_dict, to_dict
 from pipeline.layer_training import LowerLayer, UpperLayer, build_models
 from storage.checkpoints import load_checkpoint, save_checkpoint
-from storage.manifest import DatasetReader
+from storage.datasets import DatasetReader
 from storage.subset_store import SUBSETS, table_to_subproblems
 
 LayerName = Literal["upper", "lower"]

@@ -17,7 +17,7 @@ import torch
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from pipeline.config import from_dict
 from pipeline.lower_data import ShardSpec, rollout_shard
-from storage.manifest import DatasetWriter
+from storage.datasets import DatasetWriter
 from storage.subset_store import SUBSETS
 
 

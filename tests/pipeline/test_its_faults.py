@@ -19,10 +19,12 @@ import torch
 from ray.cluster_utils import Cluster
 
 from pipeline.config import ITSRunConfig, from_dict, to_dict
-from pipeline.coordinator import ITSController, dataset_id, shard_plan
+from pipeline.coordinator import ITSController
 from pipeline.its_schedule import its_schedule
+from pipeline.shard_plan import dataset_id, shard_plan
 from storage.checkpoints import load_checkpoint
-from storage.manifest import DatasetReader, load_manifest
+from storage.datasets import DatasetReader
+from storage.manifest import load_manifest
 from storage.progress import load_progress
 from storage.subset_store import SUBSETS
 
@@ -267,7 +269,7 @@ def test_finished_shards_of_another_plan_are_refused(tmp_path):
     from models.upper.allocation_model import AllocationPolicy
     from pipeline.coordinator import PipelineError, _check_kept_shards
     from pipeline.lower_data import rollout_shard
-    from storage.manifest import DatasetWriter
+    from storage.datasets import DatasetWriter
 
     cfg = micro()
     step = next(s for s in its_schedule(cfg.its) if s.kind == "generate_lower_data")

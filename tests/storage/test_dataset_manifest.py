@@ -18,14 +18,13 @@ import pyarrow.parquet as pq
 import pytest
 
 from models.problem.generate import uniform_coords
+from storage.datasets import DatasetReader, DatasetWriter
 from storage.filesystem import StorageError, resolve_root
 from storage.instance_store import INSTANCES, InstanceSetMeta
 from storage.manifest import (
     CorruptShard,
     DatasetIncompleteError,
     DatasetInfo,
-    DatasetReader,
-    DatasetWriter,
     Manifest,
     ShardCorruptError,
     ShardRecord,
@@ -131,7 +130,7 @@ CRASH = textwrap.dedent(
     sys.path.insert(0, sys.argv[1])
     sys.path.insert(0, os.path.dirname(sys.argv[3]))
     from storage import filesystem as sfs
-    from storage.manifest import DatasetWriter
+    from storage.datasets import DatasetWriter
     from storage.subset_store import SUBSETS
     from test_dataset_manifest import shard_table
 

@@ -11,7 +11,7 @@ import torch
 
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from pipeline.lower_data import plan_shards, rollout_shard
-from storage.manifest import DatasetReader, DatasetWriter
+from storage.datasets import DatasetReader, DatasetWriter
 from storage.subset_store import SUBSETS
 from workers.rollout_worker import RolloutWorker
 
