@@ -275,9 +275,8 @@ def solve_dldrl(
         with torch.inference_mode():
             with autocast(prec, device):
                 tasks = upper.encode(aug.coords)[:, 1:]
-            # The upper decoder's N small sequential steps stay in fp32 (bf16 only
-            # adds casts there); the encoders and the lower decoder are the big matmuls.
-            alloc = upper.allocate(tasks.float(), "sample" if k > 1 else "greedy", k, generator)
+            # allocate() decodes in fp32 whatever precision the encoder ran in.
+            alloc = upper.allocate(tasks, "sample" if k > 1 else "greedy", k, generator)
             with autocast(prec, device):
                 routed = _route_rows(
                     lower,
