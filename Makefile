@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/python -m pipeline.demo
+	$(VENV)/bin/dldrl demo
 
 # pytest exits 5 when it collects no tests; that is not a failure.
 test: $(STAMP)

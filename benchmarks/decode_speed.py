@@ -24,7 +24,7 @@ from models.problem.checker import check_all
 from models.problem.generate import generate_instances
 from models.problem.instance import Instance, Solution
 from models.upper.allocation_model import AllocationPolicy
-from pipeline.local_its import load_dldrl_models
+from pipeline.its.local import load_dldrl_models
 
 Models = tuple[AllocationPolicy, AttentionModel, Layout]
 

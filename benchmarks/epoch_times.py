@@ -10,7 +10,7 @@ them to 1.28 M instances:
   backward, Adam) at batch 512, plus the rollout baseline's greedy pass over the
   epoch's instances and its 10 000-instance challenge, as the paper's baseline runs;
 * lower training: the lower trainer's step on batches of 512 U4-N80 subsets;
-* lower data generation: ``pipeline.lower_data.rollout_shard`` (sampled upper
+* lower data generation: ``workers.rollout_worker.rollout_shard`` (sampled upper
   allocations cut into subsets and written as an Arrow table) on 1024 instances.
 
 Usage (nothing else running)::
@@ -29,10 +29,11 @@ import torch
 from models.dldrl import DLDRLPolicy
 from models.precision import autocast, resolve_precision
 from models.training.baselines import greedy_costs
+from models.training.lower_data import ShardSpec
 from models.training.step_speed import measure_step
 from models.upper.dataset import UniformInstanceDataset
-from pipeline.local_its import load_dldrl_models
-from pipeline.lower_data import ShardSpec, rollout_shard
+from pipeline.its.local import load_dldrl_models
+from workers.rollout_worker import rollout_shard
 
 EPOCH = 1_280_000
 CHALLENGE = 10_000

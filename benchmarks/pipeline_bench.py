@@ -43,16 +43,17 @@ def _generate(n_workers: int, n_instances: int, per_shard: int, store: str) -> f
     import ray
     import torch
 
+    from models.configs import load_config
+    from models.training.lower_data import plan_shards
     from models.upper.allocation_model import AllocationPolicy
-    from pipeline.config import ITSRunConfig, load_config, to_dict
-    from pipeline.lower_data import plan_shards
+    from pipeline.config import ITSRunConfig
     from workers.rollout_worker import RolloutWorker
 
     cfg = load_config(CPU_CONFIG, ITSRunConfig)
     torch.manual_seed(0)
     weights = ray.put(AllocationPolicy(cfg.upper_model).state_dict())
     workers = [
-        RolloutWorker.remote(f"w{i}", to_dict(cfg.upper_model), store)  # type: ignore[attr-defined]
+        RolloutWorker.remote(f"w{i}", cfg.upper_model, store)  # type: ignore[attr-defined]
         for i in range(n_workers)
     ]
     ray.get([w.set_weights.remote(1, weights) for w in workers], timeout=300)
@@ -86,9 +87,10 @@ def ratio() -> None:
     import ray
     import torch
 
-    from pipeline.config import ITSRunConfig, load_config, to_dict
-    from pipeline.its_schedule import its_schedule
-    from pipeline.shard_plan import shard_plan
+    from models.configs import load_config, to_dict
+    from models.training.its_schedule import its_schedule
+    from pipeline.config import ITSRunConfig
+    from pipeline.its.shard_plan import shard_plan
     from workers.learner import Learner
 
     cfg = load_config(CPU_CONFIG, ITSRunConfig)
@@ -101,7 +103,7 @@ def ratio() -> None:
         gen_s = _generate(1, count, cfg.pipeline.shard_instances, tmp)
         ds = next(p.name for p in Path(tmp).iterdir())
         torch.set_num_threads(2)
-        learner = Learner.options(num_cpus=1).remote("lower", to_dict(cfg))  # type: ignore[attr-defined]
+        learner = Learner.options(num_cpus=1).remote("lower", cfg.training, to_dict(cfg))  # type: ignore[attr-defined]
         ray.get(learner.setup.remote(), timeout=600)
         t0 = time.perf_counter()
         metrics = ray.get(

@@ -31,7 +31,7 @@ from models.dldrl import solve_dldrl
 from models.problem.checker import check_solution
 from models.problem.generate import generate_instances
 from models.problem.instance import Instance, Solution
-from pipeline.local_its import load_dldrl_models
+from pipeline.its.local import load_dldrl_models
 
 
 def _timed(

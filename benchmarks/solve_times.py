@@ -34,7 +34,7 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     if args.model:
-        from pipeline.local_its import load_dldrl_models
+        from pipeline.its.local import load_dldrl_models
 
         upper, lower, _ = load_dldrl_models(args.model)
     else:

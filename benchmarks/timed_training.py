@@ -17,7 +17,7 @@ from models.training.protocols import Dataset
 from models.training.reinforce import OptimConfig, ReinforceTrainer
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from models.upper.dataset import UniformInstanceDataset
-from pipeline.local_its import load_dldrl_models
+from pipeline.its.local import load_dldrl_models
 
 #: The upper-layer A/Bs' scenario: U4-N80 routed by the shipped U4-N80 lower model.
 AB_TASKS, AB_UAVS = 80, 4

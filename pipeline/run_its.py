@@ -31,8 +31,9 @@ from pathlib import Path
 if __package__ in (None, ""):  # run as a script: make the project importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from models.configs import from_dict, load_config
 from models.errors import InputError
-from pipeline.config import ITSRunConfig, from_dict, load_config, resumed_config
+from pipeline.config import ITSRunConfig, resumed_config
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -64,7 +65,7 @@ def resolve_store(flag: str | None, config: ITSRunConfig) -> str:
 
 
 def resolve_tracking(flag: str | None, config: ITSRunConfig) -> str:
-    from pipeline.tracking import check_tracking_uri, default_tracking_uri
+    from pipeline.tracking.mlflow_run import check_tracking_uri, default_tracking_uri
 
     uri = flag or config.pipeline.tracking_uri
     return check_tracking_uri(uri) if uri else default_tracking_uri()
@@ -112,7 +113,7 @@ def load_run(args: argparse.Namespace, store_flag: str | None) -> tuple[ITSRunCo
 
 def _already_finished(store: str, run_id: str, config: ITSRunConfig) -> bool:
     """A finished run whose schedule did not grow (``--config`` may raise its.epochs)."""
-    from pipeline.its_schedule import its_schedule
+    from models.training.its_schedule import its_schedule
     from storage.progress import load_progress
 
     found = load_progress(store, run_id)
@@ -198,8 +199,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     import ray
 
-    from pipeline.config import to_dict
-    from pipeline.coordinator import ITSCoordinator
+    from models.configs import to_dict
+    from pipeline.its.coordinator import ITSCoordinator
 
     print(f"run {run_id}: store {store}, MLflow {tracking}", flush=True)
     coordinator = ITSCoordinator.remote(to_dict(config), store, run_id, tracking)  # type: ignore[attr-defined]

@@ -119,7 +119,7 @@ Solver = Callable[[list[Instance], SolveOptions], list[Solution]]
 
 
 def _lower_model(options: SolveOptions) -> AttentionModel:
-    from pipeline.pretrain_lower import load_lower_model
+    from storage.model_files import load_lower_model
 
     assert options.model is not None  # SolveOptions requires it for these methods
     return load_lower_model(options.model, options.device)
@@ -158,7 +158,7 @@ def check_fleet_size(
     wrong = next((i for i in instances if i.n_uavs != n_uavs), None)
     if wrong is None:
         return
-    from pipeline.registry import describe_models
+    from pipeline.tracking.registry import describe_models
 
     try:
         known = describe_models(tracking_uri)
@@ -175,7 +175,7 @@ def _solve_dldrl(
 ) -> list[Solution]:
     """DL-DRL; with ``variant``, the checkpoint must have been trained with that ITS variant."""
     from models.dldrl import solve_dldrl
-    from pipeline.local_its import load_dldrl_models
+    from pipeline.its.local import load_dldrl_models
 
     assert options.model is not None
     upper, lower, layout = load_dldrl_models(options.model, options.device)
@@ -276,7 +276,7 @@ METHODS: dict[str, Solver] = {
 
 def resolved(options: SolveOptions) -> SolveOptions:
     """``options`` with a ``models:/`` model replaced by the checkpoint it registers."""
-    from pipeline.registry import is_model_uri, resolve_model
+    from pipeline.tracking.registry import is_model_uri, resolve_model
 
     if options.model is None or not is_model_uri(options.model):
         return options

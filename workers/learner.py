@@ -1,6 +1,6 @@
 """The ``Learner`` Ray actor: one per layer (or per data-parallel replica of a layer).
 
-A thin shell over :mod:`pipeline.layer_training`. It holds its layer's model,
+A thin shell over :mod:`models.training.layers`. It holds its layer's model,
 optimiser and baseline across epochs, reads the lower layer's epoch from the shard
 store as the rollout workers write it (training starts on the first finished
 shard), and saves its checkpoint into the store when the coordinator asks.
@@ -25,10 +25,11 @@ import torch
 
 from models.lower.dataset import SubproblemDataset
 from models.lower.subproblems import SubproblemBatch
-from pipeline.config import ITSRunConfig, from_dict, to_dict
-from pipeline.layer_training import LowerLayer, UpperLayer, build_models
+from models.training.config import TrainingSetup
+from models.training.layers import LowerLayer, UpperLayer, build_models
 from storage.checkpoints import load_checkpoint, save_checkpoint
 from storage.datasets import DatasetReader
+from storage.model_files import init_weights
 from storage.subset_store import SUBSETS, table_to_subproblems
 
 LayerName = Literal["upper", "lower"]
@@ -55,12 +56,27 @@ def _free_port() -> int:
 
 @ray.remote(max_restarts=0)
 class Learner:
-    def __init__(self, layer: LayerName, config: dict[str, Any], rank: int = 0, world: int = 1):
+    """``setup`` is what the layer trains with; ``run_config`` (the whole run's
+    config as a dict) only goes into the checkpoints, for ``dldrl solve`` and resume.
+    ``threads`` (0: ``setup.threads``) are torch's intra-op threads in this actor;
+    ``shard_timeout_s`` is how long the lower learner waits for a shard."""
+
+    def __init__(
+        self,
+        layer: LayerName,
+        setup: TrainingSetup,
+        run_config: dict[str, Any],
+        rank: int = 0,
+        world: int = 1,
+        threads: int = 0,
+        shard_timeout_s: float = 900.0,
+    ):
         self.layer_name = layer
-        self.config = from_dict(ITSRunConfig, config, "learner config")
-        threads = self.config.pipeline.learner_threads or self.config.threads
-        if threads:
-            torch.set_num_threads(threads)
+        self.config = setup
+        self.run_config = run_config
+        self.shard_timeout_s = shard_timeout_s
+        if threads or setup.threads:
+            torch.set_num_threads(threads or setup.threads)
         self.rank, self.world = rank, world
         self.layer: UpperLayer | LowerLayer | None = None
 
@@ -75,7 +91,7 @@ class Learner:
         """Build the layer; with ``world > 1`` join the process group first (all
         replicas must call this concurrently) and wrap the model in DDP."""
         cfg = self.config
-        upper, lower = build_models(cfg, load_init)
+        upper, lower = build_models(cfg, *(init_weights(cfg) if load_init else (None, None)))
         wrap = None
         if self.world > 1:
             import torch.distributed as dist
@@ -136,7 +152,7 @@ class Learner:
                 path,
                 {
                     "layer": f"its-{self.layer_name}",
-                    "run_config": to_dict(self.config),
+                    "run_config": self.run_config,
                     "state": self.layer.state_dict(),
                 },
             )
@@ -202,7 +218,7 @@ class Learner:
         waited: list[float],
         rows: list[int],
     ) -> Iterator[_OnDevice]:
-        deadline_s = self.config.pipeline.shard_timeout_s
+        deadline_s = self.shard_timeout_s
         for index in shards:
             t0 = time.perf_counter()
             while True:

@@ -1,4 +1,4 @@
-"""The ``RolloutWorker`` Ray actor: a thin CPU shell over :mod:`pipeline.lower_data`.
+"""The ``RolloutWorker`` Ray actor: a thin CPU shell over :mod:`models.training.lower_data`.
 
 It receives the upper policy's weights by object reference, once per policy
 version, and writes lower-layer subset shards into a dataset of the shard store.
@@ -11,14 +11,23 @@ from __future__ import annotations
 import os
 from typing import Any
 
+import pyarrow as pa
 import ray
 import torch
 
+from models.lower.subproblems import Layout
+from models.training.lower_data import ShardSpec, rollout_subsets
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
-from pipeline.config import from_dict
-from pipeline.lower_data import ShardSpec, rollout_shard
 from storage.datasets import DatasetWriter
-from storage.subset_store import SUBSETS
+from storage.subset_store import SUBSETS, batch_indices, subsets_to_table
+
+
+def rollout_shard(upper: AllocationPolicy, spec: ShardSpec, layout: Layout = "compact") -> pa.Table:
+    """The Parquet table of one shard: ``spec``'s V*count subsets with their
+    instance and UAV columns (the same spec and weights give the same table)."""
+    subs = rollout_subsets(upper, spec, layout)
+    instance, uav = batch_indices(spec.count, upper.n_uavs, spec.start)
+    return subsets_to_table(subs.to("cpu"), instance, uav)
 
 
 @ray.remote(num_cpus=1)
@@ -26,16 +35,16 @@ class RolloutWorker:
     def __init__(
         self,
         worker_id: str,
-        upper_config: dict[str, Any],
+        upper_config: UpperModelConfig,
         store_root: str,
-        layout: str = "compact",
+        layout: Layout = "compact",
         threads: int = 1,
     ) -> None:
         torch.set_num_threads(threads)  # one core per actor: no oversubscription
         self.worker_id = worker_id
         self.store_root = store_root
         self.layout = layout
-        self.upper = AllocationPolicy(from_dict(UpperModelConfig, upper_config)).eval()
+        self.upper = AllocationPolicy(upper_config).eval()
         self.version = -1
 
     def set_weights(self, version: int, state: dict[str, torch.Tensor]) -> int:
@@ -49,7 +58,7 @@ class RolloutWorker:
         """Roll the current policy over ``spec``'s instances and write its shard."""
         if self.version < 0:
             raise RuntimeError(f"worker {self.worker_id}: no policy weights received yet")
-        table = rollout_shard(self.upper, spec, self.layout)  # type: ignore[arg-type]
+        table = rollout_shard(self.upper, spec, self.layout)
         writer = DatasetWriter(
             self.store_root, dataset_id, SUBSETS, planned_shards, worker_id=self.worker_id
         )

@@ -45,7 +45,7 @@ class OptimConfig:
 
 @dataclass(frozen=True)
 class EpochStats:
-    """One epoch of training; the names are the metric names under a layer prefix."""
+    """One epoch of training, in the trainer's costs; :meth:`metrics` emits the vocabulary."""
 
     epoch: int
     cost: float
@@ -59,9 +59,12 @@ class EpochStats:
     candidate_cost: float | None
 
     def metrics(self, prefix: str) -> dict[str, float]:
-        """Namespaced scalar metrics, e.g. ``lower/cost``, ``baseline/p_value``."""
+        """Namespaced scalar metrics, e.g. ``lower/objective``, ``lower/baseline_p_value``.
+
+        Objectives are minus the trainer's costs (:mod:`models.training.metrics`).
+        """
         m = {
-            f"{prefix}/cost": self.cost,
+            f"{prefix}/objective": -self.cost,
             f"{prefix}/loss": self.loss,
             f"{prefix}/grad_norm": self.grad_norm,
             f"{prefix}/lr": self.lr,
@@ -71,7 +74,7 @@ class EpochStats:
         if self.baseline_p_value is not None:
             m[f"{prefix}/baseline_p_value"] = self.baseline_p_value
         if self.candidate_cost is not None:
-            m[f"{prefix}/candidate_eval_cost"] = self.candidate_cost
+            m[f"{prefix}/candidate_eval_objective"] = -self.candidate_cost
         return m
 
 

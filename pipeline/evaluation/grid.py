@@ -47,7 +47,8 @@ from pathlib import Path
 from typing import Any
 
 from baselines.pyvrp_solver import LOCAL_SEARCH_SUFFIX, refine_suffix
-from pipeline.config import DEVICE_PATTERN, ConfigError, from_dict
+from models.configs import ConfigError, from_dict
+from models.training.config import DEVICE_PATTERN
 from pipeline.solvers import AUGMENT_METHODS, METHODS, MODEL_METHODS, SolveOptions
 
 #: Methods that run one instance at a time and may spread over a process pool.

@@ -239,7 +239,7 @@ def log_mlflow(
     from mlflow import MlflowClient
     from mlflow.entities import Metric, Param
 
-    from pipeline.tracking import check_tracking_uri
+    from pipeline.tracking.mlflow_run import check_tracking_uri
 
     client = MlflowClient(tracking_uri=check_tracking_uri(tracking_uri))
     found = client.get_experiment_by_name(EXPERIMENT)

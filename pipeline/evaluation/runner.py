@@ -167,7 +167,7 @@ def cell_key(column: Column, v: int, n: int, device: str, instances: InstanceSet
     settings = column.settings(v, n, device)
     model = settings["model"]
     if model and model.startswith("models:/"):
-        from pipeline.registry import resolve_model
+        from pipeline.tracking.registry import resolve_model
 
         # Key on what the alias points at now, so a moved alias is a new cell; one
         # that does not resolve fails later, in the preflight, naming its cell.

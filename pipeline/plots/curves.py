@@ -1,19 +1,23 @@
 """Learning curves in the style of the paper's Fig. 4.
 
-The paper plots each layer's training cost (minus the executed tasks, so lower is
-better) over training. Here the x axis is the ITS schedule step, the step index
-MLflow stores with every metric (:mod:`pipeline.tracking`), so both layers share
-one time axis and the pre-training, intensive and alternate phases line up. The
-panels, each drawn only when the run logged any of its metrics:
+The paper plots each layer's training cost (minus the executed tasks) over training;
+here every curve is the objective (executed tasks, higher is better:
+:mod:`models.training.metrics`), so the panels are the paper's upside down. The x
+axis is the ITS schedule step, the step index MLflow stores with every metric
+(:mod:`pipeline.tracking.mlflow_run`), so both layers share one time axis and the
+pre-training, intensive and alternate phases line up. The panels, each drawn only
+when the run logged any of its metrics:
 
-* **upper layer**: ``upper/cost`` (mean training cost of the epoch) and
-  ``upper/candidate_eval_cost`` (the candidate's cost in the baseline challenge);
-* **lower layer**: ``lower/cost`` and ``lower/candidate_eval_cost``;
+* **upper layer**: ``upper/objective`` (mean training objective of the epoch) and
+  ``upper/candidate_eval_objective`` (the candidate's in the baseline challenge);
+* **lower layer**: ``lower/objective`` and ``lower/candidate_eval_objective``;
 * **validation**: ``upper/val_greedy_objective``, the executed tasks of the greedy
   two-layer policy on the fixed validation set (higher is better).
 
-Values are plotted exactly as logged. Every line has the metric key as ``gid``.
-When the schedule is known, each phase is shaded and named at the bottom.
+Values are plotted as logged; runs logged with the older cost names are migrated
+first (:func:`models.training.metrics.migrate_series`). Every line has the metric
+key as ``gid``. When the schedule is known, each phase is shaded and named at the
+bottom.
 """
 
 from __future__ import annotations
@@ -23,23 +27,32 @@ from collections.abc import Iterable, Mapping, Sequence
 import matplotlib as mpl
 from matplotlib.figure import Figure
 
-from pipeline.its_schedule import Step
+from models.training.its_schedule import Step
+from models.training.metrics import LEGACY_COSTS, migrate_series
 
 #: (panel title, y label, metric keys) in drawing order.
 PANELS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
-    ("Upper layer (allocation)", "cost", ("upper/cost", "upper/candidate_eval_cost")),
-    ("Lower layer (routing)", "cost", ("lower/cost", "lower/candidate_eval_cost")),
+    (
+        "Upper layer (allocation)",
+        "objective",
+        ("upper/objective", "upper/candidate_eval_objective"),
+    ),
+    ("Lower layer (routing)", "objective", ("lower/objective", "lower/candidate_eval_objective")),
     ("Validation (greedy)", "objective (tasks executed)", ("upper/val_greedy_objective",)),
 )
 
 #: Every metric a panel can draw.
 CURVE_METRICS: tuple[str, ...] = tuple(key for _, _, keys in PANELS for key in keys)
+#: What to read from a run: the panels' metrics and the legacy names they replace.
+READ_METRICS: tuple[str, ...] = CURVE_METRICS + tuple(
+    old for old, new in LEGACY_COSTS.items() if new in CURVE_METRICS
+)
 
 _LABELS = {
-    "upper/cost": "training cost",
-    "upper/candidate_eval_cost": "baseline challenge: candidate cost",
-    "lower/cost": "training cost",
-    "lower/candidate_eval_cost": "baseline challenge: candidate cost",
+    "upper/objective": "training objective",
+    "upper/candidate_eval_objective": "baseline challenge: candidate",
+    "lower/objective": "training objective",
+    "lower/candidate_eval_objective": "baseline challenge: candidate",
     "upper/val_greedy_objective": "validation objective",
 }
 
@@ -82,6 +95,7 @@ def curves_figure(
     Raises:
         ValueError: if no series of :data:`CURVE_METRICS` has a point.
     """
+    histories = migrate_series(histories)
     panels = [
         (name, ylabel, [k for k in keys if histories.get(k)]) for name, ylabel, keys in PANELS
     ]

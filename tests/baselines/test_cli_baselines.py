@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
+from models.configs import to_dict
 from models.lower.attention_model import AttentionModel, LowerModelConfig
 from models.problem.checker import check_all
 from models.problem.io import load_instances, load_solutions
-from pipeline.cli import main
-from pipeline.config import to_dict
+from pipeline.cli.main import main
 from storage.checkpoints import save_checkpoint
 
 

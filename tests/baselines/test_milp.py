@@ -25,8 +25,8 @@ from models.problem.generate import generate_instances
 from models.problem.instance import Instance, Solution
 from models.problem.io import load_solutions, save_instances
 from pipeline import solvers
-from pipeline.cli import main
-from pipeline.commands import solve
+from pipeline.cli import solve
+from pipeline.cli.main import main
 
 CLASSICAL = ["milp", "ortools", "pyvrp", "kmeans-vnd"]
 

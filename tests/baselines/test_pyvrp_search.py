@@ -27,7 +27,7 @@ from models.problem.checker import check_all, check_solution
 from models.problem.generate import generate_instances
 from models.problem.instance import Instance
 from models.problem.io import load_instances, load_solutions, save_instances
-from pipeline.cli import main
+from pipeline.cli.main import main
 
 
 def _three_tasks() -> Instance:

@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from pipeline.local_its import load_dldrl_models
+from pipeline.its.local import load_dldrl_models
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -14,8 +14,8 @@ from models.lower.attention_model import LowerModelConfig
 from models.lower.op_state import OPState
 from models.lower.subproblems import Subproblem, SubproblemBatch, pad_subproblems
 from models.problem.instance import Instance, Solution
+from models.training.config import BaselineConfig, PretrainConfig, ProblemConfig, TrainConfig
 from models.training.reinforce import OptimConfig
-from pipeline.config import BaselineConfig, PretrainConfig, ProblemConfig, TrainConfig
 
 PROTOCOLS = sorted({2, pickle.DEFAULT_PROTOCOL, pickle.HIGHEST_PROTOCOL})
 

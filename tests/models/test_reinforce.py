@@ -11,11 +11,12 @@ import torch
 from models.dldrl import DLDRLPolicy
 from models.lower.attention_model import AttentionModel, LowerModelConfig
 from models.training.baselines import ExponentialBaseline, greedy_costs
+from models.training.config import BaselineConfig, PretrainConfig, ProblemConfig, TrainConfig
+from models.training.pretrain import LowerPretrainer
 from models.training.reinforce import OptimConfig, ReinforceTrainer
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from models.upper.dataset import UniformInstanceDataset
-from pipeline.config import BaselineConfig, PretrainConfig, ProblemConfig, TrainConfig
-from pipeline.pretrain_lower import LowerPretrainer, run_pretraining
+from pipeline.its.pretrain import resume_pretraining, run_pretraining
 from storage.checkpoints import load_checkpoint
 
 SMALL = LowerModelConfig(embed_dim=32, n_heads=4, n_layers=2, ff_hidden=64)
@@ -43,11 +44,11 @@ def test_stopped_and_resumed_run_equals_uninterrupted(tmp_path, kind):
     )
     # Resume with the original epoch count: the checkpoint's config says epochs=1,
     # so continue the stored run by hand as a restarted process would.
-    resumed = LowerPretrainer.resume(first)
+    resumed = resume_pretraining(first)
     resumed.config = cfg
     while resumed.trainer.epoch < cfg.train.epochs:
-        resumed.train_epoch(progress=False)
-    keys = ("lower/loss", "lower/cost", "lower/val_greedy_objective", "lower/grad_norm")
+        resumed.train_epoch()
+    keys = ("lower/loss", "lower/objective", "lower/val_greedy_objective", "lower/grad_norm")
     assert [[r[k] for k in keys] for r in full.history] == [
         [r[k] for k in keys] for r in resumed.history
     ]
@@ -90,7 +91,7 @@ def test_tiny_training_improves_greedy_objective():
     test_set = run.validation_set()
     before = -float(greedy_costs(run.model, test_set, 256).mean())
     while run.trainer.epoch < cfg.train.epochs:
-        run.train_epoch(progress=False)
+        run.train_epoch()
     after = -float(greedy_costs(run.model, test_set, 256).mean())
     # Measured with these seeds (8 epochs): 5.13 before, 7.11 after, in 5-15 s.
     # Kool's AM reaches 10.27 on OP20; a random feasible route gets far less.

@@ -12,20 +12,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from models.configs import ConfigError, flatten, from_dict, load_config, to_dict
 from models.errors import InputError
 from models.lower.attention_model import LowerModelConfig
+from models.training.config import BaselineConfig, PretrainConfig, ProblemConfig, TrainConfig
 from models.training.reinforce import OptimConfig
-from pipeline.config import (
-    BaselineConfig,
-    ConfigError,
-    PretrainConfig,
-    ProblemConfig,
-    TrainConfig,
-    flatten,
-    from_dict,
-    load_config,
-    to_dict,
-)
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 # The pretraining configs; other files (ITS runs) load into other config classes.

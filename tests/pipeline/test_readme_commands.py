@@ -19,7 +19,7 @@ import pytest
 
 from models.problem.checker import check_all
 from models.problem.io import load_instances, load_solutions
-from pipeline.cli import main as dldrl
+from pipeline.cli.main import main as dldrl
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -17,7 +17,7 @@ from mlflow import MlflowClient
 
 from models.problem.checker import check_solution
 from models.problem.io import instance_to_dict, load_instances, load_solutions
-from pipeline.cli import main as dldrl
+from pipeline.cli.main import main as dldrl
 
 pytestmark = pytest.mark.distributed
 
@@ -142,9 +142,9 @@ def test_ray_job_submit_trains_tracks_and_registers(ray_head, tracking_uri, tmp_
     run = client.get_run(progress["tracking_run_id"])
     assert run.info.status == "FINISHED"
     assert run.data.params["problem.n_uavs"] == "4"
-    upper_cost = client.get_metric_history(run.info.run_id, "upper/cost")
+    upper_cost = client.get_metric_history(run.info.run_id, "upper/objective")
     assert len(upper_cost) == 6  # one per upper epoch
-    lower_cost = client.get_metric_history(run.info.run_id, "lower/cost")
+    lower_cost = client.get_metric_history(run.info.run_id, "lower/objective")
     assert len(lower_cost) == 3 + 2 + 2 + 1 + 1  # pretraining, two intensive pairs, alternate
     figures = {f.path for f in client.list_artifacts(run.info.run_id, "figures")}
     assert figures == {"figures/learning_curves.png", "figures/routes.png"}
@@ -201,7 +201,7 @@ def test_ray_job_submit_trains_tracks_and_registers(ray_head, tracking_uri, tmp_
 
     import mlflow.pyfunc
 
-    from pipeline.registry import _global_uris
+    from pipeline.tracking.registry import _global_uris
 
     with _global_uris(tracking_uri):  # restored after: later tests keep their defaults
         model = mlflow.pyfunc.load_model("models:/dldrl-u4-n20@champion")

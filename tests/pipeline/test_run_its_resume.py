@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 from mlflow import MlflowClient
 
-from pipeline import ship_run
-from pipeline.local_its import load_dldrl_models
+from pipeline.cli.main import main as dldrl
+from pipeline.its.local import load_dldrl_models
 
 pytestmark = pytest.mark.distributed
 
@@ -48,7 +48,7 @@ def test_a_stopped_run_resumes_with_the_same_mlflow_run(tmp_path: Path, tracking
     shipped = tmp_path / "shipped"
     ship = ["--store", str(store), "--run", "r1", "--name", "m", "--config-file", "micro.toml",
             "--out", str(shipped)]  # fmt: skip
-    assert ship_run.main(ship) == 2  # not finished: nothing shipped
+    assert dldrl(["ship", *ship]) == 2  # not finished: nothing shipped
     assert not shipped.exists()
 
     again = _run("--resume", "r1", *common)
@@ -59,13 +59,13 @@ def test_a_stopped_run_resumes_with_the_same_mlflow_run(tmp_path: Path, tracking
     assert [r["step"] for r in done["history"]] == list(range(done["total_steps"]))
     client = MlflowClient(tracking_uri=tracking_uri)
     assert client.get_run(run_id).info.status == "FINISHED"
-    steps = [m.step for m in client.get_metric_history(run_id, "upper/cost")]
+    steps = [m.step for m in client.get_metric_history(run_id, "upper/objective")]
     assert steps == sorted(set(steps))  # every upper epoch once, none repeated
     assert len(steps) == sum(r["kind"] == "train_upper" for r in done["history"])
 
     # The finished run ships as checkpoints/ holds it: the exported model, its
     # metadata computed from the record, and the record's history as the curve.
-    assert ship_run.main(ship) == 0
+    assert dldrl(["ship", *ship]) == 0
     assert (shipped / "m.pt").read_bytes() == (store / "runs" / "r1" / "model.pt").read_bytes()
     meta = json.loads((shipped / "m.json").read_text())
     uppers = [r for r in done["history"] if r["kind"] == "train_upper"]

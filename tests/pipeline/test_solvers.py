@@ -13,7 +13,7 @@ from models.errors import InputError
 from models.problem.checker import check_solution
 from models.problem.instance import MAX_UAVS, Instance, Solution
 from models.problem.io import load_instances, load_solutions
-from pipeline.cli import main
+from pipeline.cli.main import main
 from pipeline.solvers import SolveOptions, planned_fleet, solve, with_idle_uavs
 
 TASKS = np.array([[0.1, 0.2], [0.8, 0.3], [0.5, 0.9]])

@@ -23,7 +23,7 @@ def payload() -> dict[str, Any]:
         "weights": {"w": MARKER.clone(), "b": torch.tensor([True, False]), "i": torch.arange(3)},
         "epoch": 7,
         "lr": 1e-4,
-        "history": [{"lower/cost": -3.5, "epoch": 0}, {"lower/cost": -4.25, "epoch": 1}],
+        "history": [{"lower/objective": -3.5, "epoch": 0}, {"lower/objective": -4.25, "epoch": 1}],
         "rng": (1, 2, 3),
         "note": None,
         "done": False,

@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import pyarrow as pa
 import pytest
 import ray
 import torch
 
+from models.training.lower_data import plan_shards
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
-from pipeline.lower_data import plan_shards, rollout_shard
 from storage.datasets import DatasetReader, DatasetWriter
 from storage.subset_store import SUBSETS
-from workers.rollout_worker import RolloutWorker
+from workers.rollout_worker import RolloutWorker, rollout_shard
 
 pytestmark = pytest.mark.distributed
 
@@ -39,9 +37,7 @@ def test_instances_do_not_depend_on_the_shard_split(upper):
 def test_two_workers_fill_a_dataset_with_exactly_the_planned_shards(local_ray, upper, tmp_path):
     specs = plan_shards(seed=3, n_instances=24, per_shard=4, n_tasks=12)
     weights = ray.put(upper.state_dict())  # once per policy version
-    workers = [
-        RolloutWorker.remote(f"w{i}", dataclasses.asdict(UPPER), str(tmp_path)) for i in range(2)
-    ]
+    workers = [RolloutWorker.remote(f"w{i}", UPPER, str(tmp_path)) for i in range(2)]
     ray.get([w.set_weights.remote(5, weights) for w in workers], timeout=120)
     refs = [
         workers[i % 2].write_shard.remote("lower-e1", len(specs), s) for i, s in enumerate(specs)
@@ -64,13 +60,13 @@ def test_two_workers_fill_a_dataset_with_exactly_the_planned_shards(local_ray, u
 def test_a_killed_worker_leaves_no_duplicates_or_gaps(local_ray, upper, tmp_path):
     specs = plan_shards(seed=4, n_instances=20, per_shard=4, n_tasks=10)
     weights = ray.put(upper.state_dict())
-    first = RolloutWorker.remote("first", dataclasses.asdict(UPPER), str(tmp_path))
+    first = RolloutWorker.remote("first", UPPER, str(tmp_path))
     ray.get(first.set_weights.remote(1, weights), timeout=120)
     ray.get([first.write_shard.remote("d", len(specs), s) for s in specs[:2]], timeout=300)
     ray.kill(first)  # dies in the middle of the dataset
     writer = DatasetWriter(tmp_path, "d", SUBSETS, len(specs))
     assert writer.missing_shards() == [2, 3, 4]
-    second = RolloutWorker.remote("second", dataclasses.asdict(UPPER), str(tmp_path))
+    second = RolloutWorker.remote("second", UPPER, str(tmp_path))
     ray.get(second.set_weights.remote(1, weights), timeout=120)
     ray.get(
         [second.write_shard.remote("d", len(specs), specs[i]) for i in writer.missing_shards()],
@@ -83,7 +79,7 @@ def test_a_killed_worker_leaves_no_duplicates_or_gaps(local_ray, upper, tmp_path
 
 
 def test_a_worker_without_weights_refuses_to_write(local_ray, tmp_path):
-    w = RolloutWorker.remote("empty", dataclasses.asdict(UPPER), str(tmp_path))
+    w = RolloutWorker.remote("empty", UPPER, str(tmp_path))
     spec = plan_shards(seed=1, n_instances=2, per_shard=2, n_tasks=5)[0]
     with pytest.raises(ray.exceptions.RayTaskError, match="no policy weights"):
         ray.get(w.write_shard.remote("x", 1, spec), timeout=120)

@@ -20,7 +20,7 @@ import pytest
 
 from models.errors import InputError
 from models.problem.io import load_instances
-from pipeline.cli import main
+from pipeline.cli.main import main
 
 BASE: dict[str, Any] = {
     "name": "fz",

@@ -1,0 +1,200 @@
+"""The ITS ablation (paper Sec. V-D, Fig. 5) through ``pipeline/run_its.py``.
+
+Runs ``configs/its_u4_n80_ablation.toml`` once per strategy, equal epochs each:
+
+* ``its``: pre-training, intensive and alternate training (the paper's ITS);
+* ``no-pretrain``: "ITS/pre-training";
+* ``no-intensive``: "ITS/intensive";
+* ``no-pretrain-no-intensive``: "ITS/pre-training&intensive".
+
+Each is one ``run_its.py`` job (run id ``ablation-<variant>-s<seed>``) in the
+project's store; a run that is finished is skipped and one that stopped half way
+is resumed, so the command can be repeated until all four are done. Then every
+exported model solves the same 200 seed-1234 U4-N80 instances (greedy, checked
+by the project's checker), and the curves, a CSV summary and a Markdown table
+are written::
+
+    .venv/bin/python -m benchmarks.its_ablation            # run and report
+    .venv/bin/python -m benchmarks.its_ablation --report   # report only
+
+Wall time on the curves is the sum of the steps' own times from each run's
+progress record (lower-data generation runs inside the rollout workers and
+shows up in the lower steps that wait for it). Run it with nothing else on the
+machine: the strategies are compared on time as well as on epochs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import subprocess
+import sys
+import tempfile
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from models.problem.checker import check_all
+from models.problem.generate import generate_instances
+from models.training.its_schedule import VARIANTS
+from pipeline.solvers import SolveOptions, solve
+from storage.progress import RunProgress, load_progress, run_model_path
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIG = ROOT / "configs" / "its_u4_n80_ablation.toml"
+STRATEGIES = {
+    "its": "ITS",
+    "no-pretrain": "ITS/pre-training",
+    "no-intensive": "ITS/intensive",
+    "no-pretrain-no-intensive": "ITS/pre-training&intensive",
+}
+assert set(STRATEGIES) <= set(VARIANTS)
+TEST_SEED, TEST_COUNT = 1234, 200
+
+
+def store_root() -> str:
+    home = Path(os.environ.get("DLDRL_HOME", "~/.dldrl")).expanduser().resolve()
+    return os.environ.get("DLDRL_STORE", str(home / "store"))
+
+
+def variant_config(variant: str, out_dir: Path) -> Path:
+    """The base config with ``[its] variant`` set; every other line unchanged."""
+    text = CONFIG.read_text()
+    line = 'variant = "its"'
+    if text.count(line) != 1:
+        raise SystemExit(f"{CONFIG}: expected exactly one line {line!r}")
+    path = out_dir / f"ablation_{variant}.toml"
+    path.write_text(text.replace(line, f'variant = "{variant}"'))
+    return path
+
+
+def run_id(variant: str, seed: int) -> str:
+    return f"ablation-{variant}-s{seed}"
+
+
+def run_variant(variant: str, seed: int, store: str, work: Path) -> RunProgress:
+    rid = run_id(variant, seed)
+    found = load_progress(store, rid)
+    if found is not None and found.status == "finished":
+        print(f"{rid}: finished before, skipped", flush=True)
+        return found
+    script = str(ROOT / "pipeline" / "run_its.py")
+    if found is None:
+        cmd = [sys.executable, script, "--config", str(variant_config(variant, work))]
+        cmd += ["--run-id", rid, "--store", store]
+    else:
+        print(f"{rid}: resuming at step {found.cursor}/{found.total_steps}", flush=True)
+        cmd = [sys.executable, script, "--resume", rid, "--store", store]
+    subprocess.run(cmd, check=True, cwd=ROOT)
+    done = load_progress(store, rid)
+    if done is None or done.status != "finished":
+        raise SystemExit(f"{rid}: run_its.py returned but the run is not finished")
+    return done
+
+
+def curve(progress: RunProgress) -> list[tuple[int, float, float]]:
+    """(upper epoch, seconds so far, greedy validation objective) after each upper epoch."""
+    elapsed = 0.0
+    rows = []
+    for row in progress.history:
+        elapsed += sum(v for k, v in row.items() if k.startswith("time/") and k.endswith("_s"))
+        if row.get("kind") == "train_upper" and "upper/val_greedy_objective" in row:
+            rows.append((int(row["epoch"]), elapsed, float(row["upper/val_greedy_objective"])))
+    return rows
+
+
+def test_objective(model: str, seed: int) -> float:
+    """Mean greedy objective of ``model`` on the fixed test set, every solution checked."""
+    instances = generate_instances(80, 4, TEST_COUNT, TEST_SEED)
+    solutions = solve(instances, SolveOptions(method="dl-drl", model=model, seed=seed))
+    bad = [r for r in check_all(instances, solutions) if not r.feasible]
+    if bad:
+        raise SystemExit(f"{model}: {len(bad)} solutions fail the checker: {bad[0].errors}")
+    return sum(s.objective for s in solutions) / len(solutions)
+
+
+def report(runs: dict[str, RunProgress], store: str, out: Path, seed: int) -> list[dict[str, Any]]:
+    rows: list[dict[str, Any]] = []
+    for variant, progress in runs.items():
+        points = curve(progress)
+        rows.append(
+            {
+                "strategy": STRATEGIES[variant],
+                "variant": variant,
+                "upper_epochs": points[-1][0],
+                "steps": progress.total_steps,
+                "wall_s": round(points[-1][1], 1),
+                "final_val_objective": points[-1][2],
+                "best_val_objective": max(p[2] for p in points),
+                "test_greedy_objective": round(
+                    test_objective(run_model_path(store, progress.run_id), seed), 3
+                ),
+            }
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "its_ablation.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    plot(runs, out / "its_ablation.png")
+    print("| strategy | upper epochs | steps | wall time | final val. | best val. | test, greedy |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        minutes = float(r["wall_s"]) / 60
+        print(
+            f"| {r['strategy']} | {r['upper_epochs']} | {r['steps']} | {minutes:.1f} min "
+            f"| {r['final_val_objective']:.2f} | {r['best_val_objective']:.2f} "
+            f"| {r['test_greedy_objective']:.2f} |"
+        )
+    return rows
+
+
+def plot(runs: dict[str, RunProgress], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (by_epoch, by_time) = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for variant, progress in runs.items():
+        points = curve(progress)
+        epochs = [p[0] for p in points]
+        minutes = [p[1] / 60 for p in points]
+        values = [p[2] for p in points]
+        by_epoch.plot(epochs, values, label=STRATEGIES[variant])
+        by_time.plot(minutes, values, label=STRATEGIES[variant])
+    by_epoch.set_xlabel("upper epoch")
+    by_time.set_xlabel("wall time (min)")
+    by_epoch.set_ylabel("greedy validation objective (tasks done)")
+    by_epoch.legend()
+    for ax in (by_epoch, by_time):
+        ax.grid(alpha=0.3)
+    fig.suptitle("ITS ablation, U4-N80 from scratch (cf. paper Fig. 5)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--report", action="store_true", help="only report finished runs")
+    ap.add_argument("--variants", nargs="+", choices=list(STRATEGIES), default=list(STRATEGIES))
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results")
+    args = ap.parse_args()
+    seed = int(tomllib.loads(CONFIG.read_text())["seed"])
+    store = store_root()
+    runs: dict[str, RunProgress] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for variant in args.variants:
+            if args.report:
+                found = load_progress(store, run_id(variant, seed))
+                if found is None or found.status != "finished":
+                    raise SystemExit(f"{run_id(variant, seed)} is not finished in {store}")
+                runs[variant] = found
+            else:
+                runs[variant] = run_variant(variant, seed, store, Path(tmp))
+    report(runs, store, args.out, seed)
+
+
+if __name__ == "__main__":
+    main()

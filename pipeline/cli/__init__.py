@@ -1,0 +1,1 @@
+"""The `dldrl` command line: `main.main` and one module per subcommand."""

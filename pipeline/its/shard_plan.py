@@ -1,0 +1,52 @@
+"""Which shards make each ITS step's lower dataset: pure planning, no Ray, no I/O.
+
+The coordinator (:mod:`pipeline.its.coordinator`) asks these functions what to roll
+out for a ``generate_lower_data`` step and which shards a ``train_lower`` step
+trains on; the shard specs themselves are :class:`models.training.lower_data.ShardSpec`.
+"""
+
+from __future__ import annotations
+
+import math
+
+from models.training.its_schedule import Step
+from models.training.layers import upper_epoch_seed
+from models.training.lower_data import ShardSpec, plan_shards
+from pipeline.config import ITSRunConfig
+
+
+def dataset_id(epoch: int) -> str:
+    return f"lower-e{epoch:05d}"
+
+
+def shard_plan(config: ITSRunConfig, step: Step) -> list[ShardSpec]:
+    """The shards of the lower dataset of ``step.epoch``.
+
+    Intensive phases use V*epoch_size subsets (``epoch_size`` instances, one slice
+    per lower epoch); alternate phases need only ``epoch_size`` subsets, so only
+    ``ceil(epoch_size / V)`` instances are rolled out. There are at least as many
+    shards as slices, so every slice is a whole number of shards.
+    """
+    p, pc = config.problem, config.pipeline
+    n_slices = config.its.continuous_epochs if step.phase == "intensive" else 1
+    count = (
+        config.upper.epoch_size
+        if step.phase == "intensive"
+        else math.ceil(config.lower.epoch_size / p.n_uavs)
+    )
+    count = min(count, config.upper.epoch_size)
+    per_shard = max(1, min(pc.shard_instances, math.ceil(count / n_slices)))
+    return plan_shards(
+        upper_epoch_seed(config.training, step.epoch),
+        count,
+        per_shard,
+        p.n_tasks,
+        p.max_distance,
+        config.lower_data_decode,
+    )
+
+
+def slice_shards(n_shards: int, step: Step) -> list[int]:
+    lo = n_shards * step.slice_index // step.n_slices
+    hi = n_shards * (step.slice_index + 1) // step.n_slices
+    return list(range(lo, hi))

@@ -1,0 +1,156 @@
+"""MLflow for a distributed ITS run: one run per training, continued on resume.
+
+The coordinator reports each step here. Metrics go through
+:class:`pipeline.tracking.mlflow_run.MLflowCallbacks` (one batched call per step). When the
+upper baseline is replaced (a significantly better upper policy) and at the end,
+the model is exported from the learners and registered with the ``champion``
+alias; the end also logs the learning-curve figure (like the paper's Fig. 4) and a
+route figure (like Fig. 3) as artifacts.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from models.configs import flatten
+from models.training.its_schedule import Step
+from pipeline.config import ITSRunConfig
+from storage.progress import load_progress, run_model_path
+
+if TYPE_CHECKING:
+    from pipeline.its.coordinator import ITSController
+
+log = logging.getLogger(__name__)
+
+
+def model_name(config: ITSRunConfig) -> str:
+    p = config.problem
+    return config.pipeline.model_name or f"dldrl-u{p.n_uavs}-n{p.n_tasks}"
+
+
+class RunTracker:
+    def __init__(self, tracking_uri: str, config: ITSRunConfig, store: str, run_id: str) -> None:
+        self.config, self.store, self.its_run_id = config, store, run_id
+        self.tracking_uri = tracking_uri
+        self.model_path = run_model_path(store, run_id)
+        self.ctl: ITSController | None = None
+        self.callbacks: Any = None
+        self.run_id = ""
+        if not tracking_uri:
+            return
+        from pipeline.tracking.mlflow_run import MLflowCallbacks
+
+        found = load_progress(store, run_id)
+        previous = found.tracking_run_id if found is not None else ""
+        self.callbacks = MLflowCallbacks(
+            tracking_uri,
+            experiment=config.pipeline.experiment,
+            run_name=run_id,
+            run_id=previous or None,
+            params=None if previous else {**flatten(config), "its_run_id": run_id},
+        )
+        self.run_id = self.callbacks.run_id
+
+    def attach(self, ctl: ITSController) -> None:
+        import dataclasses
+
+        self.ctl = ctl
+        if self.run_id and ctl.progress.tracking_run_id != self.run_id:
+            ctl.progress = dataclasses.replace(ctl.progress, tracking_run_id=self.run_id)
+
+    def on_step(self, step: Step, metrics: dict[str, float]) -> None:
+        if self.callbacks is None:
+            return
+        self.callbacks.on_step(step, metrics)
+        if (
+            self.config.pipeline.register
+            and self.config.pipeline.register_improvements
+            and step.kind == "train_upper"
+            and metrics.get("upper/baseline_updated", 0.0) >= 1.0
+        ):
+            self._register(step.index + 1, "baseline improvement")
+
+    def _register(self, cursor: int, why: str) -> None:
+        import dataclasses
+
+        from pipeline.tracking.registry import register_model
+
+        ctl = self.ctl
+        if ctl is None or not self.callbacks:
+            return
+        ctl.export_model(self.model_path)
+        p = self.config.problem
+        upper_epochs = sum(r["kind"] == "train_upper" for r in ctl.progress.history)
+        lower_epochs = sum(
+            r["kind"] in ("train_lower", "pretrain_lower") for r in ctl.progress.history
+        )
+        name = model_name(self.config)
+        version = register_model(
+            self.tracking_uri,
+            self.run_id,
+            self.model_path,
+            name,
+            tags={
+                "n_uavs": str(p.n_uavs),
+                "n_tasks": str(p.n_tasks),
+                "device": self.config.device,
+                "its_run_id": self.its_run_id,
+                "step": str(cursor),
+                "why": why,
+                "upper_instances_seen": str(upper_epochs * self.config.upper.epoch_size),
+                "lower_subsets_seen": str(lower_epochs * self.config.lower.epoch_size),
+            },
+        )
+        log.info("registered %s version %s (%s)", name, version, why)
+        ctl.progress = dataclasses.replace(
+            ctl.progress,
+            registered=[
+                *ctl.progress.registered,
+                {"name": name, "version": version, "step": cursor, "why": why},
+            ],
+        )
+
+    def finish(self, ctl: ITSController) -> None:
+        from storage.progress import save_progress
+
+        if self.callbacks is None:
+            ctl.export_model(self.model_path)
+            return
+        if self.config.pipeline.register:
+            self._register(ctl.progress.cursor, "end of training")
+        else:
+            ctl.export_model(self.model_path)
+        save_progress(self.store, ctl.progress)
+        self._log_figures(ctl)
+        self.callbacks.finish("FINISHED")
+
+    def _log_figures(self, ctl: ITSController) -> None:
+        try:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            from pipeline.tracking.figures import history_curves, routes_of_model
+        except ImportError as exc:  # figures are a nicety; training results are not lost
+            log.warning("no figures logged: %s", exc)
+            return
+        client = self.callbacks.client
+        with tempfile.TemporaryDirectory() as tmp:
+            curves = Path(tmp) / "learning_curves.png"
+            history_curves(ctl.progress.history, self.config, self.its_run_id).savefig(
+                curves, dpi=110
+            )
+            client.log_artifact(self.run_id, str(curves), "figures")
+            routes = Path(tmp) / "routes.png"
+            routes_of_model(self.model_path, self.config).savefig(routes, dpi=110)
+            client.log_artifact(self.run_id, str(routes), "figures")
+
+    def pause(self) -> None:
+        if self.callbacks is not None:
+            self.callbacks.client.update_run(self.run_id, status="SCHEDULED")
+
+    def fail(self) -> None:
+        if self.callbacks is not None:
+            self.callbacks.finish("FAILED")
