@@ -213,6 +213,15 @@ def subsets_to_table(
     return pa.Table.from_arrays(arrays, schema=SCHEMA)
 
 
+def shard_table(subsets: SubproblemBatch, start: int, n_uavs: int) -> pa.Table:
+    """The table of one rollout shard: ``subsets`` are the V subsets of each of its
+    instances ``start, start + 1, ...``, instance-major (as
+    :func:`models.adapter.subproblems_from_allocation` makes them)."""
+    count = subsets.size // n_uavs
+    instance, uav = batch_indices(count, n_uavs, start)
+    return subsets_to_table(subsets.to("cpu"), instance, uav)
+
+
 def _check_schema(schema: pa.Schema, where: str) -> None:
     problems = []
     for f in SCHEMA:

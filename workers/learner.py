@@ -19,12 +19,10 @@ import time
 from collections.abc import Iterator
 from typing import Any, Literal
 
-import numpy as np
 import ray
 import torch
 
-from models.lower.dataset import SubproblemDataset
-from models.lower.subproblems import SubproblemBatch
+from models.lower.dataset import OnDevice, SubproblemDataset
 from models.training.config import TrainingSetup
 from models.training.layers import LowerLayer, UpperLayer, build_models
 from storage.checkpoints import load_checkpoint, save_checkpoint
@@ -33,19 +31,6 @@ from storage.model_files import init_weights
 from storage.subset_store import SUBSETS, table_to_subproblems
 
 LayerName = Literal["upper", "lower"]
-
-
-class _OnDevice:
-    """A dataset whose batches are moved to the learner's device."""
-
-    def __init__(self, data: SubproblemDataset, device: str) -> None:
-        self.data, self.device = data, device
-
-    def __len__(self) -> int:
-        return len(self.data)
-
-    def batch(self, idx: np.ndarray) -> SubproblemBatch:
-        return self.data.batch(idx).to(self.device)
 
 
 def _free_port() -> int:
@@ -217,7 +202,7 @@ class Learner:
         poll_s: float,
         waited: list[float],
         rows: list[int],
-    ) -> Iterator[_OnDevice]:
+    ) -> Iterator[OnDevice]:
         deadline_s = self.shard_timeout_s
         for index in shards:
             t0 = time.perf_counter()
@@ -237,7 +222,7 @@ class Learner:
             rows[0] += len(subs)
             n_slots = self.config.problem.n_tasks if self.config.layout == "nslot" else None
             data = SubproblemDataset(subs, self.config.layout, n_slots)
-            yield _OnDevice(data, self.config.device)
+            yield OnDevice(data, self.config.device)
 
     def pid(self) -> int:
         return os.getpid()

@@ -19,15 +19,13 @@ from models.lower.subproblems import Layout
 from models.training.lower_data import ShardSpec, rollout_subsets
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from storage.datasets import DatasetWriter
-from storage.subset_store import SUBSETS, batch_indices, subsets_to_table
+from storage.subset_store import SUBSETS, shard_table
 
 
 def rollout_shard(upper: AllocationPolicy, spec: ShardSpec, layout: Layout = "compact") -> pa.Table:
     """The Parquet table of one shard: ``spec``'s V*count subsets with their
     instance and UAV columns (the same spec and weights give the same table)."""
-    subs = rollout_subsets(upper, spec, layout)
-    instance, uav = batch_indices(spec.count, upper.n_uavs, spec.start)
-    return subsets_to_table(subs.to("cpu"), instance, uav)
+    return shard_table(rollout_subsets(upper, spec, layout), spec.start, upper.n_uavs)
 
 
 @ray.remote(num_cpus=1)

@@ -38,3 +38,16 @@ class SubproblemDataset:
 
     def batch(self, idx: np.ndarray) -> SubproblemBatch:
         return pad_subproblems([self.subs[i] for i in idx], self.layout, self.n_slots)
+
+
+class OnDevice:
+    """A dataset of subsets whose batches are moved to the training device."""
+
+    def __init__(self, data: SubproblemDataset, device: str) -> None:
+        self.data, self.device = data, device
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def batch(self, idx: np.ndarray) -> SubproblemBatch:
+        return self.data.batch(idx).to(self.device)

@@ -45,6 +45,7 @@ from models.training.its_schedule import Step, its_schedule
 from models.training.lower_data import ShardSpec
 from pipeline.config import ITSRunConfig
 from pipeline.its.checkpoints import solver_payload
+from pipeline.its.runner import CHANGES, Metrics, progress_line, run_step, step_row
 from pipeline.its.shard_plan import dataset_id, shard_plan, slice_shards
 from storage.checkpoints import save_checkpoint
 from storage.datasets import DatasetWriter
@@ -214,21 +215,18 @@ class ITSController:
             if max_steps is not None and done >= max_steps:
                 return self.progress
             step = self.steps[self.progress.cursor]
-            t0 = time.perf_counter()
-            metrics, changed = self._run_with_restarts(step)
-            dt = time.perf_counter() - t0
-            metrics[f"time/{step.kind}_s"] = dt
-            self._commit(step, metrics, changed, dt)
+            metrics = self._run_with_restarts(step)
+            self._commit(step, metrics, CHANGES[step.kind], metrics[f"time/{step.kind}_s"])
             done += 1
         self._drain_generation()
         self.progress = dataclasses.replace(self.progress, status="finished")
         save_progress(self.store, self.progress)
         return self.progress
 
-    def _run_with_restarts(self, step: Step) -> tuple[dict[str, float], set[str]]:
+    def _run_with_restarts(self, step: Step) -> Metrics:
         for attempt in range(3):
             try:
-                return self._run_step(step)
+                return run_step(self, step)
             except RayActorError as exc:
                 layer = self._dead_learner()
                 if layer is None or attempt == 2:
@@ -260,22 +258,23 @@ class ITSController:
         """Call ``method`` on every replica of ``layer``; rank 0's result."""
         return _get([getattr(a, method).remote(*args) for a in self.learners[layer]])[0]
 
-    def _run_step(self, step: Step) -> tuple[dict[str, float], set[str]]:
-        if step.kind == "pretrain_lower":
-            return self._call("lower", "pretrain_lower", step.lower_epoch), {"lower"}
-        if step.kind == "train_upper":
-            return self._call("upper", "train_upper", step.epoch), {"upper"}
-        if step.kind == "refresh_baseline":
-            lower_w = self.learners["lower"][0].weights.remote()
-            return self._call("upper", "refresh_baseline", lower_w), {"upper"}
-        if step.kind == "generate_lower_data":
-            upper_w = self._upper_weights(step.epoch)
-            self._call("lower", "set_upper", upper_w)
-            metrics = self._start_generation(step)
-            return metrics, {"lower"}
-        if step.kind == "train_lower":
-            return self._train_lower(step), {"lower"}
-        raise ValueError(f"unknown step kind {step.kind!r}")
+    # -- the steps (pipeline.its.runner.Backend) -------------------------------------
+    def pretrain_lower(self, step: Step) -> Metrics:
+        return dict(self._call("lower", "pretrain_lower", step.lower_epoch))
+
+    def train_upper(self, step: Step) -> Metrics:
+        return dict(self._call("upper", "train_upper", step.epoch))
+
+    def refresh_baseline(self, step: Step) -> Metrics:
+        lower_w = self.learners["lower"][0].weights.remote()
+        return dict(self._call("upper", "refresh_baseline", lower_w))
+
+    def generate_lower_data(self, step: Step) -> Metrics:
+        """Hand the shards to the rollout workers and return at once: the lower
+        learner trains on each shard as it lands (``train_lower``)."""
+        upper_w = self._upper_weights(step.epoch)
+        self._call("lower", "set_upper", upper_w)
+        return self._start_generation(step)
 
     # -- data generation ------------------------------------------------------------
     def _upper_weights(self, version: int) -> Any:
@@ -354,7 +353,7 @@ class ITSController:
         )
         self.generation = None
 
-    def _train_lower(self, step: Step) -> dict[str, float]:
+    def train_lower(self, step: Step) -> Metrics:
         ds = dataset_id(step.epoch)
         specs = shard_plan(self.config, step)
         if self.generation is None or self.generation.dataset != ds:
@@ -381,19 +380,13 @@ class ITSController:
         return metrics
 
     # -- persistence ------------------------------------------------------------------
-    def _commit(self, step: Step, metrics: dict[str, float], changed: set[str], dt: float) -> None:
+    def _commit(self, step: Step, metrics: Metrics, changed: frozenset[str], dt: float) -> None:
         cursor = step.index + 1
         paths = {}
         for layer in sorted(changed):
             path = posixpath.join(self.dir, "checkpoints", f"{layer}-{cursor:06d}.pt")
             paths[layer] = self._call(layer, "save", path)
-        row = {
-            "step": step.index,
-            "kind": step.kind,
-            "phase": step.phase,
-            "epoch": step.epoch,
-            **metrics,
-        }
+        row = step_row(step, metrics)
         old = self.progress
         version = step.epoch if step.kind == "train_upper" else old.upper_version
         self.progress = dataclasses.replace(
@@ -412,11 +405,7 @@ class ITSController:
                 _remove(previous)
         if self.on_step is not None:
             self.on_step(step, metrics)
-        shown = {k: round(v, 4) for k, v in metrics.items() if k.endswith(("cost", "_s"))}
-        print(
-            f"[{cursor}/{len(self.steps)}] {step.phase} {step.kind} e={step.epoch} {shown}",
-            flush=True,
-        )
+        print(progress_line(step, len(self.steps), metrics), flush=True)
 
     def export_model(self, path: str) -> str:
         """Both layers in the solver's checkpoint format (``dldrl solve --model``)."""

@@ -1,8 +1,9 @@
 """Run the whole ITS schedule in one process (tests, laptops, users without a cluster).
 
-The executor walks :func:`models.training.its_schedule.its_schedule` step by step and keeps
-both layers' trainers. After every step it writes one checkpoint (both trainers,
-the current lower dataset, the step cursor, the learning curves) atomically, so a
+The executor walks :func:`models.training.its_schedule.its_schedule` step by step with
+the shared step runner (:mod:`pipeline.its.runner`), and keeps both layers' trainers
+in memory. After every step it writes one checkpoint (both trainers, the current
+lower dataset's shards, the step cursor, the learning curves) atomically, so a
 stopped run resumes at the next step. Metrics go through a small callbacks
 interface; this module never imports MLflow or Ray.
 """
@@ -17,33 +18,32 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 import torch
 
 from models.configs import from_dict
 from models.dldrl import DLDRLPolicy
 from models.lower.attention_model import AttentionModel, LowerModelConfig
-from models.lower.subproblems import Layout, SubproblemBatch
-from models.seeding import derive_seed
+from models.lower.dataset import OnDevice, SubproblemDataset
+from models.lower.subproblems import Layout
 from models.training.its_schedule import Step, its_schedule
 from models.training.layers import (
-    SHUFFLE,
     LowerLayer,
-    TensorDataset,
     UpperLayer,
-    allocate_subsets,
-    batch_tensors,
     build_models,
-    upper_epoch_data,
 )
+from models.training.lower_data import rollout_subsets
 from models.training.metrics import migrate_row
 from models.training.reinforce import ReinforceTrainer
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
-from models.upper.dataset import UniformInstanceDataset
 from pipeline.config import ITSRunConfig, resumed_config
 from pipeline.its.checkpoints import solver_payload
+from pipeline.its.runner import Metrics, progress_line, run_step, step_row
+from pipeline.its.shard_plan import shard_plan, slice_shards
 from storage.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from storage.model_files import init_weights
+from storage.subset_store import shard_table, table_to_subproblems
 
 log = logging.getLogger(__name__)
 
@@ -65,15 +65,15 @@ class JsonlCallbacks:
             f.write(json.dumps(step_row(step, metrics)) + "\n")
 
 
-def step_row(step: Step, metrics: dict[str, float]) -> dict[str, Any]:
-    """One learning-curve row: where in the schedule, then the step's metrics."""
-    return {
-        "step": step.index,
-        "kind": step.kind,
-        "phase": step.phase,
-        "epoch": step.epoch,
-        **metrics,
-    }
+def _table_bytes(table: pa.Table) -> torch.Tensor:
+    """A shard as Parquet bytes in a uint8 tensor (checkpoints hold tensors only)."""
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return torch.frombuffer(bytearray(sink.getvalue().to_pybytes()), dtype=torch.uint8)
+
+
+def _bytes_table(data: torch.Tensor) -> pa.Table:
+    return pq.read_table(pa.BufferReader(data.numpy().tobytes()))
 
 
 @dataclass
@@ -84,7 +84,8 @@ class ITSRun:
     upper_layer: UpperLayer
     lower_layer: LowerLayer
     cursor: int = 0
-    lower_data: SubproblemBatch | None = None
+    #: The current lower dataset, one Parquet-ready table per shard.
+    lower_shards: list[pa.Table] = field(default_factory=list)
     history: list[dict[str, Any]] = field(default_factory=list)
     wall_s: float = 0.0
     #: The MLflow run this training logs to, kept so that a resume continues it.
@@ -119,82 +120,68 @@ class ITSRun:
     def lower_trainer(self) -> ReinforceTrainer[Any]:
         return self.lower_layer.trainer
 
-    # -- data ------------------------------------------------------------------
-    def upper_epoch_data(self, epoch: int) -> UniformInstanceDataset:
-        return upper_epoch_data(self.config.training, epoch)
+    # -- the steps (pipeline.its.runner.Backend) ------------------------------
+    def pretrain_lower(self, step: Step) -> Metrics:
+        return self.lower_layer.pretrain_epoch(step.lower_epoch)
 
-    def allocate_subsets(
-        self,
-        data: UniformInstanceDataset,
-        limit: int | None = None,
-        decode: str = "greedy",
-        seed: int = 0,
-    ) -> SubproblemBatch:
-        """Roll the upper policy over ``data`` and return the V*len(data) UAV subsets."""
-        return allocate_subsets(self.upper, data, self.config.layout, limit, decode, seed)
+    def train_upper(self, step: Step) -> Metrics:
+        return self.upper_layer.train_epoch(step.epoch)
 
-    # -- steps -----------------------------------------------------------------
-    def run_step(self, step: Step) -> dict[str, float]:
+    def generate_lower_data(self, step: Step) -> Metrics:
+        """The epoch's shards, planned and rolled exactly as the Ray workers do."""
+        t0 = time.perf_counter()
+        specs = shard_plan(self.config, step)
+        layout = self.config.layout
+        self.lower_shards = [
+            shard_table(rollout_subsets(self.upper, spec, layout), spec.start, self.upper.n_uavs)
+            for spec in specs
+        ]
+        self.lower_layer.use_allocations = True
+        dt = time.perf_counter() - t0
+        instances = sum(s.count for s in specs)
+        return {
+            "rollout/planned_shards": float(len(specs)),
+            "rollout/instances": float(instances),
+            "rollout/subsets": float(sum(t.num_rows for t in self.lower_shards)),
+            "rollout/seconds": dt,
+            "rollout/instances_per_s": instances / max(dt, 1e-9),
+        }
+
+    def train_lower(self, step: Step) -> Metrics:
+        """One lower epoch over the step's slice of whole shards, in index order, each
+        shuffled within itself (what the Ray lower learner does as shards land)."""
+        if not self.lower_shards:
+            raise RuntimeError("train_lower step without generated lower data")
         cfg = self.config
-        metrics: dict[str, float] = {}
-        if step.kind == "pretrain_lower":
-            metrics = self.lower_layer.pretrain_epoch(step.lower_epoch)
-        elif step.kind == "train_upper":
-            metrics = self.upper_layer.train_epoch(step.epoch)
-        elif step.kind == "generate_lower_data":
-            t0 = time.perf_counter()
-            subsets = self.allocate_subsets(
-                self.upper_epoch_data(step.epoch),
-                None,
-                cfg.lower_data_decode,
-                derive_seed(cfg.seed, SHUFFLE, step.epoch),
+        n_slots = cfg.problem.n_tasks if cfg.layout == "nslot" else None
+        shards = slice_shards(len(self.lower_shards), step)
+        chunks = [
+            OnDevice(
+                SubproblemDataset(
+                    table_to_subproblems(self.lower_shards[k], f"lower data shard {k}"),
+                    cfg.layout,
+                    n_slots,
+                ),
+                cfg.device,
             )
-            order = torch.from_numpy(
-                np.random.default_rng(derive_seed(cfg.seed, SHUFFLE, step.epoch)).permutation(
-                    subsets.size
-                )
-            )
-            self.lower_data = subsets.index(
-                order.to(subsets.coords.device)
-            )  # shuffled, as Algorithm 1 asks
-            self.lower_layer.use_allocations = True
-            dt = time.perf_counter() - t0
-            metrics = {
-                "rollout/subsets": float(subsets.size),
-                "rollout/seconds": dt,
-                "rollout/instances_per_s": cfg.upper.epoch_size / max(dt, 1e-9),
-            }
-        elif step.kind == "train_lower":
-            if self.lower_data is None:
-                raise RuntimeError("train_lower step without generated lower data")
-            n = self.lower_data.size
-            if step.n_slices > 1:  # intensive: disjoint slices of the V*epoch_size subsets
-                lo, hi = (
-                    n * step.slice_index // step.n_slices,
-                    n * (step.slice_index + 1) // step.n_slices,
-                )
-                part = self.lower_data.index(
-                    torch.arange(lo, hi, device=self.lower_data.coords.device)
-                )
-            else:  # alternate: epoch_size subsets of the fresh dataset
-                keep = torch.arange(
-                    min(n, cfg.lower.epoch_size), device=self.lower_data.coords.device
-                )
-                part = self.lower_data.index(keep)
-            metrics = self.lower_layer.train_chunks([TensorDataset(part)])
-        elif step.kind == "refresh_baseline":
-            metrics = self.upper_layer.refresh_baseline()
+            for k in shards
+        ]
+        metrics = self.lower_layer.train_chunks(chunks)
+        metrics["lower/shards"] = float(len(shards))
+        metrics["lower/subsets"] = float(sum(len(c) for c in chunks))
         return metrics
+
+    def refresh_baseline(self, step: Step) -> Metrics:
+        return self.upper_layer.refresh_baseline()
 
     # -- persistence -------------------------------------------------------------
     def checkpoint_payload(self) -> dict[str, Any]:
-        ld = self.lower_data
         return {
             **solver_payload(self.config, self.upper.state_dict(), self.lower.state_dict()),
             "upper_trainer": self.upper_trainer.state_dict(),
             "lower_trainer": self.lower_trainer.state_dict(),
             "cursor": self.cursor,
-            "lower_data": None if ld is None else batch_tensors(ld),
+            "lower_shards": [_table_bytes(table) for table in self.lower_shards],
             "history": self.history,
             "wall_s": self.wall_s,
             "tracking_run_id": self.tracking_run_id,
@@ -207,12 +194,13 @@ class ITSRun:
             raise CheckpointError(f"{path}: not a DL-DRL training checkpoint")
         config = from_dict(ITSRunConfig, ckpt["run_config"], "checkpoint.run_config")
         run = cls.create(config, load_init=False)
-        run.lower_data = (
-            None
-            if ckpt["lower_data"] is None
-            else SubproblemBatch(**ckpt["lower_data"]).to(run.config.device)
-        )
-        run.lower_layer.use_allocations = run.lower_data is not None
+        if ckpt.get("lower_data") is not None:
+            raise CheckpointError(
+                f"{path}: written by an older dldrl its (one in-memory lower dataset, not "
+                "shards); finish it with that version, or start the run again"
+            )
+        run.lower_shards = [_bytes_table(b) for b in ckpt.get("lower_shards", [])]
+        run.lower_layer.use_allocations = bool(run.lower_shards)
         run.history = [migrate_row(r) for r in ckpt["history"]]
         run.upper_trainer.load_state_dict(ckpt["upper_trainer"])
         run.lower_trainer.load_state_dict(ckpt["lower_trainer"])
@@ -280,25 +268,14 @@ def run_its_local(
         callbacks = make_callbacks(run)
     cbs = callbacks or JsonlCallbacks(curve)
     for done, step in enumerate(steps[run.cursor :], start=1):
-        t0 = time.perf_counter()
-        metrics = run.run_step(step)
-        dt = time.perf_counter() - t0
-        run.wall_s += dt
-        metrics[f"time/{step.kind}_s"] = dt
+        metrics = run_step(run, step)
+        run.wall_s += metrics[f"time/{step.kind}_s"]
         run.history.append(step_row(step, metrics))
         run.cursor = step.index + 1
         save_checkpoint(out, run.checkpoint_payload())
         cbs.on_step(step, metrics)
         if progress:
-            shown = {
-                k: round(v, 4)
-                for k, v in metrics.items()
-                if k.endswith(("cost", "objective", "_s"))
-            }
-            print(
-                f"[{step.index + 1}/{len(steps)}] {step.phase} {step.kind} e={step.epoch} {shown}",
-                flush=True,
-            )
+            print(progress_line(step, len(steps), metrics), flush=True)
         if max_steps is not None and done >= max_steps:
             break
     return run

@@ -34,7 +34,7 @@ MICRO = {
     # Pretraining, two intensive datasets (sliced in 2) and two alternate epochs.
     "its": {"pretrain_epochs": 1, "epochs": 6, "intensive_epochs": 4, "continuous_epochs": 2},
     "threads": 1,
-    "pipeline": {"rollout_workers": 2, "learner_cpus": 0.25, "shard_instances": 8},
+    "pipeline": {"rollout_workers": 1, "learner_cpus": 0.25, "shard_instances": 8},
 }
 
 #: Metrics that are functions of the data and weights (times and rates are not).

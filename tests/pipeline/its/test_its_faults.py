@@ -101,7 +101,7 @@ def test_a_killed_rollout_worker_leaves_exactly_the_planned_shards(cluster_facto
         ctl._start_learners(layer)
     ctl.workers = [ctl._start_worker(i) for i in range(2)]
     step = next(s for s in its_schedule(cfg.its) if s.kind == "generate_lower_data")
-    ctl._run_step(step)  # dispatches shards to both workers, returns at once
+    ctl.generate_lower_data(step)  # dispatches shards to both workers, returns at once
     victim = ray.get(ctl.workers[0].pid.remote(), timeout=60)
     os.kill(victim, signal.SIGKILL)
     ctl._drain_generation()  # must replace the dead worker and rewrite its shard

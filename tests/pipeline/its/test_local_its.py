@@ -16,6 +16,7 @@ from models.training.its_schedule import its_schedule
 from models.training.layers import build_models
 from pipeline.config import ITSRunConfig
 from pipeline.its.local import ITSRun, run_its_local
+from pipeline.its.runner import run_step
 from storage.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from storage.model_files import init_weights
 
@@ -103,7 +104,7 @@ def test_tiny_u4_run_beats_random_allocation():
     cfg = load_config(ROOT / "configs" / "its_u4_n20_tiny.toml", ITSRunConfig)
     run = ITSRun.create(cfg)
     for step in its_schedule(cfg.its):
-        run.run_step(step)
+        run_step(run, step)
     test = generate_instances(20, 4, 100, seed=1234)
     trained = solve_dldrl(run.upper, run.lower, test, "greedy")
     rand = random_allocation_solve(run.lower, test, seed=0)
