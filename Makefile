@@ -24,4 +24,4 @@ test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q; rc=$$?; if [ $$rc -eq 5 ]; then exit 0; fi; exit $$rc
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check . && $(VENV)/bin/mypy models pipeline storage baselines workers benchmarks
+	$(VENV)/bin/ruff check . && $(VENV)/bin/mypy models pipeline storage classical workers benchmarks

@@ -26,7 +26,7 @@ import statistics
 import time
 from collections.abc import Callable
 
-from baselines.pyvrp_solver import pyvrp_local_search, refine_pyvrp
+from classical.pyvrp_solver import pyvrp_local_search, refine_pyvrp
 from models.dldrl import solve_dldrl
 from models.problem.checker import check_solution
 from models.problem.generate import generate_instances

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import torch
 
-from baselines.milp import DEFAULT_MAX_TASKS as MILP_MAX_TASKS
-from baselines.milp import DEFAULT_TIME_LIMIT as MILP_TIME_LIMIT
+from classical.milp import DEFAULT_MAX_TASKS as MILP_MAX_TASKS
+from classical.milp import DEFAULT_TIME_LIMIT as MILP_TIME_LIMIT
 from models.errors import InputError
 from models.lower.attention_model import AttentionModel
 from models.precision import PRECISIONS
@@ -213,7 +213,7 @@ def _solve_dldrl_i(instances: list[Instance], options: SolveOptions) -> list[Sol
 
 def _solve_milp(instances: list[Instance], options: SolveOptions) -> list[Solution]:
     """The MILP of eqs. 1-8 under HiGHS; prints each instance's proven bound and gap."""
-    from baselines.milp import check_size, solve_milp
+    from classical.milp import check_size, solve_milp
 
     check_size(instances, options.milp_max_tasks)  # refuse before any work
     limit = MILP_TIME_LIMIT if options.time_limit is None else options.time_limit
@@ -226,7 +226,7 @@ def _solve_milp(instances: list[Instance], options: SolveOptions) -> list[Soluti
 
 
 def _solve_ortools(instances: list[Instance], options: SolveOptions) -> list[Solution]:
-    from baselines.ortools_solver import solve_ortools
+    from classical.ortools_solver import solve_ortools
 
     limit = options.time_limit
     if options.ortools_gls and limit is None:
@@ -235,20 +235,20 @@ def _solve_ortools(instances: list[Instance], options: SolveOptions) -> list[Sol
 
 
 def _solve_pyvrp(instances: list[Instance], options: SolveOptions) -> list[Solution]:
-    from baselines.pyvrp_solver import DEFAULT_TIME_LIMIT, solve_pyvrp
+    from classical.pyvrp_solver import DEFAULT_TIME_LIMIT, solve_pyvrp
 
     limit = DEFAULT_TIME_LIMIT if options.time_limit is None else options.time_limit
     return [solve_pyvrp(inst, time_limit=limit, seed=options.seed) for inst in instances]
 
 
 def _solve_kmeans_vnd(instances: list[Instance], options: SolveOptions) -> list[Solution]:
-    from baselines.vnd import solve_kmeans_vnd
+    from classical.vnd import solve_kmeans_vnd
 
     return [solve_kmeans_vnd(inst, seed=options.seed) for inst in instances]
 
 
 def _solve_kmeans_am(instances: list[Instance], options: SolveOptions) -> list[Solution]:
-    from baselines.kmeans_am import solve_kmeans_am
+    from classical.kmeans_am import solve_kmeans_am
 
     return solve_kmeans_am(
         _lower_model(options),
@@ -287,11 +287,11 @@ def resolved(options: SolveOptions) -> SolveOptions:
 def post_search(instance: Instance, solution: Solution, options: SolveOptions) -> Solution:
     """``solution`` after the polish and the refinement that ``options`` ask for."""
     if options.polish:
-        from baselines.pyvrp_solver import pyvrp_local_search
+        from classical.pyvrp_solver import pyvrp_local_search
 
         solution = pyvrp_local_search(instance, solution, seed=options.seed)
     if options.refine == "pyvrp":
-        from baselines.pyvrp_solver import refine_pyvrp
+        from classical.pyvrp_solver import refine_pyvrp
 
         solution = refine_pyvrp(instance, solution, options.refine_time, seed=options.seed)
     return solution

@@ -14,10 +14,10 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: package -> top-level modules it must never import
 FORBIDDEN = {
-    "models": {"ray", "mlflow", "pipeline", "workers", "storage", "baselines", "tqdm", "pyarrow"},
-    "storage": {"ray", "mlflow", "pipeline", "workers", "baselines"},
-    "baselines": {"ray", "mlflow", "pipeline", "workers", "storage"},
-    "workers": {"mlflow", "pipeline", "baselines"},
+    "models": {"ray", "mlflow", "pipeline", "workers", "storage", "classical", "tqdm", "pyarrow"},
+    "storage": {"ray", "mlflow", "pipeline", "workers", "classical"},
+    "classical": {"ray", "mlflow", "pipeline", "workers", "storage"},
+    "workers": {"mlflow", "pipeline", "classical"},
 }
 
 

@@ -6,9 +6,9 @@ import argparse
 import logging
 from pathlib import Path
 
-from baselines.milp import DEFAULT_MAX_TASKS as MILP_MAX_TASKS
-from baselines.milp import DEFAULT_TIME_LIMIT as MILP_TIME_LIMIT
-from baselines.pyvrp_solver import LOCAL_SEARCH_SUFFIX, refine_suffix
+from classical.milp import DEFAULT_MAX_TASKS as MILP_MAX_TASKS
+from classical.milp import DEFAULT_TIME_LIMIT as MILP_TIME_LIMIT
+from classical.pyvrp_solver import LOCAL_SEARCH_SUFFIX, refine_suffix
 from models.errors import InputError
 from models.precision import PRECISIONS
 from models.problem.instance import label_routes

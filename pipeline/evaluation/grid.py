@@ -46,7 +46,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from baselines.pyvrp_solver import LOCAL_SEARCH_SUFFIX, refine_suffix
+from classical.pyvrp_solver import LOCAL_SEARCH_SUFFIX, refine_suffix
 from models.configs import ConfigError, from_dict
 from models.training.config import DEVICE_PATTERN
 from pipeline.solvers import AUGMENT_METHODS, METHODS, MODEL_METHODS, SolveOptions

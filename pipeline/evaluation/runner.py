@@ -3,7 +3,7 @@
 Every cell (one column on one (V, N) instance set) solves through the solver
 registry (:func:`pipeline.solvers.solve`, as ``dldrl solve`` does) with the column's
 :class:`~pipeline.solvers.SolveOptions`; ``milp`` calls
-:func:`baselines.milp.solve_milp` directly so that its proven bound reaches the
+:func:`classical.milp.solve_milp` directly so that its proven bound reaches the
 cache. Every solution then goes through :func:`models.problem.checker.check_solution`:
 the objective recorded is the checker's, and a cell with any rejected solution is an
 error, not a number.
@@ -215,7 +215,7 @@ def solve_one(
     Returns the solution and, for ``milp``, its proven bound and optimality.
     """
     if column.method == "milp":
-        from baselines.milp import DEFAULT_TIME_LIMIT, solve_milp
+        from classical.milp import DEFAULT_TIME_LIMIT, solve_milp
 
         limit = DEFAULT_TIME_LIMIT if column.time_limit is None else column.time_limit
         r = solve_milp(instance, time_limit=limit, max_tasks=column.milp_max_tasks)

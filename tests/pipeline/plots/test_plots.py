@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from mlflow import MlflowClient
 
-from baselines.common import make_solution
+from classical.common import make_solution
 from models.problem.instance import Instance
 from models.problem.io import save_instances, save_solutions
 from models.training.its_schedule import ITSConfig, Step, its_schedule

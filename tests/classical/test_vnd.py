@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from baselines.vnd import solve_kmeans_vnd, vnd_route
+from classical.vnd import solve_kmeans_vnd, vnd_route
 from models.problem.checker import check_solution, route_length
 from models.problem.instance import Instance
 

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from baselines.milp import check_size, solve_milp
-from baselines.ortools_solver import solve_ortools
+from classical.milp import check_size, solve_milp
+from classical.ortools_solver import solve_ortools
 from models.errors import InputError
 from models.problem.checker import check_solution
 from models.problem.generate import generate_instances

@@ -7,8 +7,8 @@ import itertools
 import numpy as np
 import pytest
 
-from baselines.common import DIST_SCALE, candidate_tasks, integer_prizes, scaled_distances
-from baselines.ortools_solver import solve_ortools
+from classical.common import DIST_SCALE, candidate_tasks, integer_prizes, scaled_distances
+from classical.ortools_solver import solve_ortools
 from models.errors import InputError
 from models.problem.checker import check_solution, route_length
 from models.problem.instance import Instance

@@ -1,7 +1,7 @@
 """``kmeans-am``: K-means clusters, each routed by the lower attention model alone.
 
 The ablation of DL-DRL's upper layer: the allocation of tasks to UAVs comes from
-K-means (:func:`baselines.kmeans.cluster_tasks`) instead of the upper policy, and
+K-means (:func:`classical.kmeans.cluster_tasks`) instead of the upper policy, and
 the lower model routes each UAV's cluster exactly as in DL-DRL. The instance is
 normalised as a whole (:func:`models.problem.normalise.normalise`, prizes divided
 by the largest), the B*V cluster subproblems of a chunk of equal-size instances are
@@ -23,8 +23,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from baselines.common import make_solution
-from baselines.kmeans import cluster_tasks
+from classical.common import make_solution
+from classical.kmeans import cluster_tasks
 from models.adapter import subproblems_from_allocation
 from models.lower.attention_model import AttentionModel, routes_from_actions
 from models.problem.batching import decode_plan, same_size_chunks

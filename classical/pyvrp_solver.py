@@ -5,7 +5,7 @@ to the task's prize and larger than any total length, so PyVRP's cost (distance
 plus uncollected prizes) is minimised by collecting the most prize first and flying
 the least second. One vehicle type with ``num_available = V`` and
 ``max_distance = D`` (scaled to integers, legs rounded *up*, see
-:mod:`baselines.common`) starts and ends at the depot.
+:mod:`classical.common`) starts and ends at the depot.
 
 Three entry points share one problem build and one search:
 
@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from baselines.common import (
+from classical.common import (
     DIST_SCALE,
     candidate_tasks,
     float_feasible,
@@ -66,7 +66,7 @@ def problem_data(instance: Instance) -> tuple[pyvrp.ProblemData, IntArray]:
 
     Returns:
         (data, cand): client ``j`` of ``data`` is task ``cand[j]``; ``cand`` is
-        :func:`baselines.common.candidate_tasks` (may be empty).
+        :func:`classical.common.candidate_tasks` (may be empty).
     """
     import pyvrp
 

@@ -13,8 +13,8 @@ import io
 import numpy as np
 import pytest
 
-from baselines.common import DIST_SCALE, make_solution, scaled_distances
-from baselines.pyvrp_solver import (
+from classical.common import DIST_SCALE, make_solution, scaled_distances
+from classical.pyvrp_solver import (
     LOCAL_SEARCH_SUFFIX,
     problem_data,
     pyvrp_local_search,
@@ -22,7 +22,7 @@ from baselines.pyvrp_solver import (
     refine_suffix,
     solve_pyvrp,
 )
-from baselines.vnd import solve_kmeans_vnd
+from classical.vnd import solve_kmeans_vnd
 from models.problem.checker import check_all, check_solution
 from models.problem.generate import generate_instances
 from models.problem.instance import Instance

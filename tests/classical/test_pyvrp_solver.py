@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import pyvrp
 
-from baselines.pyvrp_solver import solve_pyvrp
+from classical.pyvrp_solver import solve_pyvrp
 from models.problem.checker import check_solution
 from models.problem.instance import Instance
 

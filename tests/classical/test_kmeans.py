@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baselines.kmeans import cluster_tasks, clusters, kmeans
+from classical.kmeans import cluster_tasks, clusters, kmeans
 from models.problem.instance import Instance
 
 

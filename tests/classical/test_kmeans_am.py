@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from baselines.kmeans import cluster_tasks, clusters
-from baselines.kmeans_am import solve_kmeans_am
+from classical.kmeans import cluster_tasks, clusters
+from classical.kmeans_am import solve_kmeans_am
 from models.lower.attention_model import AttentionModel, LowerModelConfig
 from models.problem.checker import check_all
 from models.problem.instance import Instance

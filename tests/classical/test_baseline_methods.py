@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from baselines.kmeans_am import solve_kmeans_am
-from baselines.ortools_solver import solve_ortools
-from baselines.pyvrp_solver import solve_pyvrp
-from baselines.vnd import solve_kmeans_vnd
+from classical.kmeans_am import solve_kmeans_am
+from classical.ortools_solver import solve_ortools
+from classical.pyvrp_solver import solve_pyvrp
+from classical.vnd import solve_kmeans_vnd
 from models.lower.attention_model import AttentionModel, LowerModelConfig
 from models.problem.checker import check_all
 from models.problem.instance import Instance, Solution

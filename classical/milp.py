@@ -44,7 +44,7 @@ rather than spend minutes building a model that will not finish.
 
 HiGHS's feasibility tolerances are tightened to ``1e-9``, routes are read from the
 rounded ``x`` and re-measured in float64, and any route the checker would reject is
-dropped with a warning (:func:`baselines.common.float_feasible`), so the returned
+dropped with a warning (:func:`classical.common.float_feasible`), so the returned
 :class:`~models.problem.instance.Solution` always passes the checker.
 """
 
@@ -62,7 +62,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from baselines.common import float_feasible, make_solution
+from classical.common import float_feasible, make_solution
 from models.errors import InputError
 from models.problem.instance import Instance, Solution
 

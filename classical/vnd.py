@@ -24,7 +24,7 @@ only if the new length is <= D, so every route passes the checker (whose
 tolerance absorbs the last-ulp differences of summation order).
 
 ``kmeans-vnd`` (the paper's K-means + VND) splits the tasks among the UAVs with
-:func:`baselines.kmeans.cluster_tasks` and runs :func:`vnd_route` per cluster.
+:func:`classical.kmeans.cluster_tasks` and runs :func:`vnd_route` per cluster.
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ import time
 import numpy as np
 import numpy.typing as npt
 
-from baselines.common import make_solution
-from baselines.kmeans import cluster_tasks, clusters
+from classical.common import make_solution
+from classical.kmeans import cluster_tasks, clusters
 from models.problem.instance import Instance, Solution
 
 METHOD = "kmeans-vnd"

@@ -4,7 +4,7 @@ Model: V vehicles start and end at the depot (node 0). Every task is optional
 through ``AddDisjunction`` with a penalty proportional to its prize and larger than
 any total length, so the solver maximises the collected prize first and the total
 length second. A ``distance`` dimension with capacity D (both scaled to integers,
-legs rounded *up*, see :mod:`baselines.common`) enforces the flight limit, so every
+legs rounded *up*, see :mod:`classical.common`) enforces the flight limit, so every
 integer-feasible route is feasible in floats.
 
 Default search: ``PATH_CHEAPEST_ARC`` for the first solution, then OR-Tools'
@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import time
 
-from baselines.common import (
+from classical.common import (
     DIST_SCALE,
     candidate_tasks,
     float_feasible,
