@@ -16,11 +16,14 @@ are written::
 
     .venv/bin/python -m benchmarks.its_ablation            # run and report
     .venv/bin/python -m benchmarks.its_ablation --report   # report only
+    .venv/bin/python -m benchmarks.its_ablation --compare RUN_A RUN_B  # same rows?
 
 Wall time on the curves is the sum of the steps' own times from each run's
 progress record (lower-data generation runs inside the rollout workers and
-shows up in the lower steps that wait for it). Run it with nothing else on the
-machine: the strategies are compared on time as well as on epochs.
+shows up in the lower steps that wait for it). Because this VM's speed drifts
+between runs, a second time axis counts each step at the median time of its kind
+over all four runs: then the strategies differ in time only by which steps they
+run. Run it with nothing else on the machine.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from __future__ import annotations
 import argparse
 import csv
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -38,6 +42,7 @@ from typing import Any
 from models.problem.checker import check_all
 from models.problem.generate import generate_instances
 from models.training.its_schedule import VARIANTS
+from models.training.metrics import migrate_row
 from pipeline.solvers import SolveOptions, solve
 from storage.progress import RunProgress, load_progress, run_model_path
 
@@ -93,12 +98,29 @@ def run_variant(variant: str, seed: int, store: str, work: Path) -> RunProgress:
     return done
 
 
-def curve(progress: RunProgress) -> list[tuple[int, float, float]]:
-    """(upper epoch, seconds so far, greedy validation objective) after each upper epoch."""
+def step_seconds(row: dict[str, Any]) -> float:
+    return float(sum(v for k, v in row.items() if k.startswith("time/") and k.endswith("_s")))
+
+
+def pooled_medians(runs: dict[str, RunProgress]) -> dict[str, float]:
+    """Median seconds of each step kind over every step of every run."""
+    times: dict[str, list[float]] = {}
+    for progress in runs.values():
+        for row in progress.history:
+            times.setdefault(str(row["kind"]), []).append(step_seconds(row))
+    return {kind: statistics.median(v) for kind, v in times.items()}
+
+
+def curve(
+    progress: RunProgress, medians: dict[str, float] | None = None
+) -> list[tuple[int, float, float]]:
+    """(upper epoch, seconds so far, greedy validation objective) after each upper
+    epoch. Seconds are the steps' measured times, or with ``medians`` each step
+    counts the pooled median of its kind (the VM's speed drifts between runs)."""
     elapsed = 0.0
     rows = []
     for row in progress.history:
-        elapsed += sum(v for k, v in row.items() if k.startswith("time/") and k.endswith("_s"))
+        elapsed += step_seconds(row) if medians is None else medians[str(row["kind"])]
         if row.get("kind") == "train_upper" and "upper/val_greedy_objective" in row:
             rows.append((int(row["epoch"]), elapsed, float(row["upper/val_greedy_objective"])))
     return rows
@@ -115,16 +137,27 @@ def test_objective(model: str, seed: int) -> float:
 
 
 def report(runs: dict[str, RunProgress], store: str, out: Path, seed: int) -> list[dict[str, Any]]:
+    medians = pooled_medians(runs)
     rows: list[dict[str, Any]] = []
     for variant, progress in runs.items():
         points = curve(progress)
+        kinds = [str(r["kind"]) for r in progress.history]
         rows.append(
             {
                 "strategy": STRATEGIES[variant],
                 "variant": variant,
                 "upper_epochs": points[-1][0],
                 "steps": progress.total_steps,
+                "generate_steps": kinds.count("generate_lower_data"),
+                "lower_epochs": kinds.count("train_lower") + kinds.count("pretrain_lower"),
                 "wall_s": round(points[-1][1], 1),
+                "normalised_s": round(curve(progress, medians)[-1][1], 1),
+                "median_train_upper_s": round(
+                    statistics.median(
+                        step_seconds(r) for r in progress.history if r["kind"] == "train_upper"
+                    ),
+                    2,
+                ),
                 "final_val_objective": points[-1][2],
                 "best_val_objective": max(p[2] for p in points),
                 "test_greedy_objective": round(
@@ -137,42 +170,62 @@ def report(runs: dict[str, RunProgress], store: str, out: Path, seed: int) -> li
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    plot(runs, out / "its_ablation.png")
-    print("| strategy | upper epochs | steps | wall time | final val. | best val. | test, greedy |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    plot(runs, medians, out / "its_ablation.png")
+    print(
+        "| strategy | steps | datasets generated | lower epochs | wall time | normalised "
+        "time | final val. | best val. | test, greedy |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        minutes = float(r["wall_s"]) / 60
         print(
-            f"| {r['strategy']} | {r['upper_epochs']} | {r['steps']} | {minutes:.1f} min "
+            f"| {r['strategy']} | {r['steps']} | {r['generate_steps']} | {r['lower_epochs']} "
+            f"| {float(r['wall_s']) / 60:.1f} min | {float(r['normalised_s']) / 60:.1f} min "
             f"| {r['final_val_objective']:.2f} | {r['best_val_objective']:.2f} "
             f"| {r['test_greedy_objective']:.2f} |"
         )
     return rows
 
 
-def plot(runs: dict[str, RunProgress], path: Path) -> None:
+def plot(runs: dict[str, RunProgress], medians: dict[str, float], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (by_epoch, by_time) = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4), sharey=True)
     for variant, progress in runs.items():
-        points = curve(progress)
-        epochs = [p[0] for p in points]
-        minutes = [p[1] / 60 for p in points]
+        label = STRATEGIES[variant]
+        points, normalised = curve(progress), curve(progress, medians)
         values = [p[2] for p in points]
-        by_epoch.plot(epochs, values, label=STRATEGIES[variant])
-        by_time.plot(minutes, values, label=STRATEGIES[variant])
-    by_epoch.set_xlabel("upper epoch")
-    by_time.set_xlabel("wall time (min)")
-    by_epoch.set_ylabel("greedy validation objective (tasks done)")
-    by_epoch.legend()
-    for ax in (by_epoch, by_time):
+        axes[0].plot([p[0] for p in points], values, label=label)
+        axes[1].plot([p[1] / 60 for p in points], values, label=label)
+        axes[2].plot([p[1] / 60 for p in normalised], values, label=label)
+    axes[0].set_xlabel("upper epoch")
+    axes[1].set_xlabel("measured wall time (min)")
+    axes[2].set_xlabel("normalised time (min): pooled median per step kind")
+    axes[0].set_ylabel("greedy validation objective (tasks done)")
+    axes[0].legend()
+    for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle("ITS ablation, U4-N80 from scratch (cf. paper Fig. 5)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+
+
+def same_rows(a: RunProgress, b: RunProgress) -> tuple[int, int]:
+    """(rows that agree, rows compared) over the steps both runs have done, on
+    every metric but times and rates (which measure the machine, not the run)."""
+
+    def values(row: dict[str, Any]) -> dict[str, Any]:
+        # Older runs logged costs: compare in the current vocabulary.
+        return {
+            k: v
+            for k, v in migrate_row(row).items()
+            if not (k.startswith("time/") or "per_s" in k or "waited" in k or "seconds" in k)
+        }
+
+    pairs = list(zip(a.history, b.history, strict=False))
+    return sum(values(x) == values(y) for x, y in pairs), len(pairs)
 
 
 def main() -> None:
@@ -180,7 +233,20 @@ def main() -> None:
     ap.add_argument("--report", action="store_true", help="only report finished runs")
     ap.add_argument("--variants", nargs="+", choices=list(STRATEGIES), default=list(STRATEGIES))
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results")
+    ap.add_argument(
+        "--compare",
+        nargs=2,
+        metavar="RUN",
+        help="only say how many history rows two runs in the store share exactly",
+    )
     args = ap.parse_args()
+    if args.compare:
+        a, b = (load_progress(store_root(), r) for r in args.compare)
+        if a is None or b is None:
+            raise SystemExit(f"no such run in {store_root()}: {args.compare}")
+        same, total = same_rows(a, b)
+        print(f"{same} of {total} history rows agree exactly (times and rates left out)")
+        return
     seed = int(tomllib.loads(CONFIG.read_text())["seed"])
     store = store_root()
     runs: dict[str, RunProgress] = {}
