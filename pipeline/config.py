@@ -14,16 +14,10 @@ import re
 from dataclasses import dataclass, field
 
 from models.configs import ConfigError, flatten
-from models.lower.attention_model import LowerModelConfig
-from models.lower.subproblems import Layout
 from models.training.config import (
-    ITSProblemConfig,
-    LayerTrainConfig,
     TrainingSetup,
-    upper_train_default,
 )
 from models.training.its_schedule import ITSConfig
-from models.upper.allocation_model import UpperModelConfig
 
 
 @dataclass(frozen=True)
@@ -82,42 +76,27 @@ class PipelineConfig:
 
 
 @dataclass(frozen=True)
-class ITSRunConfig:
-    """A whole DL-DRL training: both layers under the ITS schedule."""
+class ITSRunConfig(TrainingSetup):
+    """A whole DL-DRL training: both layers under the ITS schedule.
 
-    problem: ITSProblemConfig = field(default_factory=ITSProblemConfig)
-    upper_model: UpperModelConfig = field(default_factory=UpperModelConfig)
-    lower_model: LowerModelConfig = field(default_factory=LowerModelConfig)
-    upper: LayerTrainConfig = field(default_factory=upper_train_default)
-    lower: LayerTrainConfig = field(default_factory=LayerTrainConfig)
+    The fields the layers train with are :class:`TrainingSetup`'s (one flat TOML
+    file: ``seed``, ``[problem]``, ``[upper]`` ...); a run adds the schedule, how the
+    lower-layer data are decoded, and the Ray shell's section.
+    """
+
     its: ITSConfig = field(default_factory=ITSConfig)
-    seed: int = 0
-    val_seed: int = 4321
-    device: str = "cpu"
-    threads: int = 0
-    #: Autocast of both layers' training forward passes (``auto``: bf16 where the
-    #: CPU has AMX-BF16 or AVX512-BF16, or on a CUDA GPU with bf16; see
-    #: :mod:`models.precision`). Weights, gradients and Adam stay fp32.
-    precision: str = "auto"
-    layout: Layout = "compact"
     lower_data_decode: str = "sample"
-    #: Optional lower-layer checkpoint (from ``dldrl pretrain``) whose weights the
-    #: lower model starts from; set ``its.pretrain_epochs = 0`` to skip pretraining.
-    lower_init: str = ""
-    #: Optional DL-DRL checkpoint whose upper weights the upper model starts from
-    #: (fine-tuning a model trained at a smaller N; same architecture and V).
-    upper_init: str = ""
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
     @property
     def training(self) -> TrainingSetup:
-        """What the layers train with: every field but the schedule, the lower-data
-        decode and the Ray shell's section (which :class:`TrainingSetup` validates)."""
+        """The run's :class:`TrainingSetup` alone, without the schedule, the
+        lower-data decode and the Ray shell's section (what the learners get)."""
         names = [f.name for f in dataclasses.fields(TrainingSetup)]
         return TrainingSetup(**{name: getattr(self, name) for name in names})
 
     def __post_init__(self) -> None:
-        self.training  # noqa: B018 - builds the setup, which validates the shared fields
+        super().__post_init__()
         if self.lower_data_decode not in ("sample", "greedy"):
             raise ValueError("lower_data_decode must be 'sample' or 'greedy'")
 

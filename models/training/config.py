@@ -194,9 +194,16 @@ class TrainingSetup:
     val_seed: int = 4321
     device: str = "cpu"
     threads: int = 0
+    #: Autocast of both layers' training forward passes (``auto``: bf16 where the
+    #: CPU has AMX-BF16 or AVX512-BF16, or on a CUDA GPU with bf16; see
+    #: :mod:`models.precision`). Weights, gradients and Adam stay fp32.
     precision: str = "auto"
     layout: Layout = "compact"
+    #: Optional lower-layer checkpoint (from ``dldrl pretrain``) whose weights the
+    #: lower model starts from; set ``its.pretrain_epochs = 0`` to skip pretraining.
     lower_init: str = ""
+    #: Optional DL-DRL checkpoint whose upper weights the upper model starts from
+    #: (fine-tuning a model trained at a smaller N; same architecture and V).
     upper_init: str = ""
 
     def __post_init__(self) -> None:
