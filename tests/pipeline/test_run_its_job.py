@@ -12,12 +12,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+import pyarrow.parquet as pq
 import pytest
 from mlflow import MlflowClient
 
 from models.problem.checker import check_solution
 from models.problem.io import instance_to_dict, load_instances, load_solutions
 from pipeline.cli.main import main as dldrl
+from storage.instance_source import open_reader
 
 pytestmark = pytest.mark.distributed
 
@@ -207,3 +210,73 @@ def test_ray_job_submit_trains_tracks_and_registers(ray_head, tracking_uri, tmp_
         model = mlflow.pyfunc.load_model("models:/dldrl-u4-n20@champion")
         out = model.predict([instance_to_dict(instances[0])])
     assert out[0]["routes"] == [[int(t) for t in r] for r in solutions[0].routes]
+
+
+def _submit(address: str, env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [
+            BIN / "ray",
+            "job",
+            "submit",
+            "--address",
+            address,
+            "--working-dir",
+            str(REPO),
+            "--",
+            str(BIN / "python"),
+            "pipeline/run_its.py",
+            *args,
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+
+
+def test_ray_job_submit_trains_on_a_zarr_set_and_resumes(ray_head, tracking_uri, tmp_path):
+    """A user's own maps: ``dldrl generate --out maps.zarr``, a job that trains on
+    them (the rollout workers read their blocks from the set) stopped part-way, and a
+    second job that resumes the run from its shards to the end."""
+    address, env = ray_head
+    maps = tmp_path / "maps.zarr"
+    argv = ["generate", "--tasks", "8", "--count", "96", "--seed", "3",
+            "--distribution", "clustered", "--clusters", "2", "--out", str(maps)]  # fmt: skip
+    assert dldrl(argv) == 0
+    config = tmp_path / "maps.toml"
+    text = (REPO / "tests" / "data" / "its_micro.toml").read_text()
+    text = text.replace("n_tasks = 8\n", f'n_tasks = 8\ninstances = "file://{maps}"\n')
+    config.write_text(text.replace("pretrain_epochs = 1", "pretrain_epochs = 0"))
+    store = tmp_path / "store"
+    common = ["--store", str(store), "--tracking-uri", tracking_uri]
+
+    first = _submit(address, env, "--config", str(config), "--run-id", "maps-job",
+                    "--max-steps", "3", *common)  # fmt: skip
+    assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
+    assert "joined the Ray cluster" in first.stdout
+    record = store / "runs" / "maps-job" / "progress.json"
+    progress = json.loads(record.read_text())
+    assert progress["cursor"] == 3
+    assert progress["status"] == "running"
+    assert progress["instance_set"]["uri"] == f"file://{maps}"
+    shards = sorted((store / "runs" / "maps-job" / "data" / "lower-e00001").glob("*.parquet"))
+    assert len(shards) == 4  # epoch 1's 64 instances in shards of 16, rolled by the workers
+    sidecar = json.loads(Path(f"{shards[0]}.json").read_text())
+    assert tuple(sidecar["instance_range"]) == (0, 16)  # the set's first rows
+    coords, _ = open_reader(f"file://{maps}").rows(0, 1)
+    table = pq.read_table(shards[0]).to_pylist()
+    rows = [r for r in table if r["instance"] == 0]
+    tasks = np.array([xy for r in rows for xy in r["tasks"]])  # its UAVs' subsets
+    assert np.allclose(rows[0]["depot"], coords[0, 0], atol=1e-6)
+    assert np.allclose(np.sort(tasks, axis=0), np.sort(coords[0, 1:], axis=0), atol=1e-6)
+
+    again = _submit(address, env, "--resume", "maps-job", *common)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "maps-job: finished at step 8/8" in again.stdout
+    done = json.loads(record.read_text())
+    assert done["status"] == "finished"
+    assert done["tracking_run_id"] == progress["tracking_run_id"]
+    assert done["instance_set"] == progress["instance_set"]
+    assert [r["step"] for r in done["history"]] == list(range(8))
+    client = MlflowClient(tracking_uri=tracking_uri)
+    assert client.get_run(done["tracking_run_id"]).info.status == "FINISHED"
