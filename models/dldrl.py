@@ -36,7 +36,7 @@ from models.problem.checker import evaluate_routes, length_limit
 from models.problem.instance import Instance, Solution
 from models.problem.normalise import normalise
 from models.upper.allocation_model import Allocation, AllocationPolicy, Decode
-from models.upper.fleet_model import Fleet, FleetAllocationPolicy
+from models.upper.fleet_model import FleetAllocationPolicy
 
 #: Either upper policy: the paper's fixed-V one or the V-agnostic one.
 UpperPolicy = AllocationPolicy | FleetAllocationPolicy
@@ -118,8 +118,7 @@ def allocate_tasks(
     if isinstance(upper, FleetAllocationPolicy):
         fleet_size(upper, batch)  # a clear error without ranges
         assert batch.ranges is not None
-        fleet = Fleet(batch.ranges, batch.coords[:, 1:], batch.prizes)
-        return upper.allocate(tasks, fleet, mode, samples, generator)
+        return upper.allocate(tasks, batch.ranges, mode, samples, generator)
     return upper.allocate(tasks, mode, samples, generator)
 
 

@@ -5,10 +5,8 @@ contexts into ``Linear(V*d -> d)`` and scores them with ``Linear(2d -> V)``, whi
 fixes V at construction. This decoder scores every UAV with the *same* weights:
 
 * UAV u's context is the element-wise max over the embeddings of its tasks so far
-  (zeros before its first, as in eq. 15) joined with its range r_u and what a max
-  pool cannot say of its allocation (:func:`allocation_features`: whether it has a
-  task, its share of the tasks and of the prize, where its tasks lie relative to
-  the current one): ``g_u = ReLU(W_c [pool_u, r_u, f_u] + b_c)``;
+  (zeros before its first, as in eq. 15) joined with its range r_u:
+  ``g_u = ReLU(W_c [pool_u, r_u] + b_c)``;
 * the UAVs see each other through their mean (a DeepSets exchange, permutation
   equivariant and cheap at every one of the N steps):
   ``g_u <- g_u + W_x mean_v g_v``, then ``z_u = g_u + FF(g_u)``;
@@ -16,10 +14,6 @@ fixes V at construction. This decoder scores every UAV with the *same* weights:
   ``v . tanh(z_u + W_t h_t)``, and a softmax over the V UAVs allocates the task.
 
 Nothing depends on V, so a model trained on fleets of 2 to 8 allocates to any.
-The UAVs being interchangeable, nothing but these contexts tells one from another:
-with the max pool and range alone, a greedy decode gave most tasks to two UAVs of
-six and left four with one task each (a pool saturates; it says neither how much
-a UAV carries nor where), so ``f_u`` says both.
 Fleets of different sizes share a batch by padding: a UAV slot whose range is 0
 is absent, never receives a task and takes no part in the exchange.
 The encoder sees the mission: the depot node embeds ``[start x, y, end x, y]`` and
@@ -29,9 +23,6 @@ re-scored log-likelihood) is the paper's, as in :class:`AllocationPolicy`.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
-from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -45,54 +36,6 @@ from models.upper.allocation_model import (
     choose,
     context_sources,
 )
-
-#: Width of :func:`allocation_features`.
-N_FEATURES = 6
-
-
-@dataclass(frozen=True)
-class Fleet:
-    """What the decoder knows of an instance besides the task embeddings.
-
-    ranges: [B, V] each UAV's range (0: an absent UAV, padding); xy: [B, N, 2] the
-    normalised task coordinates; prizes: [B, N] the prizes, scaled to at most 1.
-    """
-
-    ranges: Tensor
-    xy: Tensor
-    prizes: Tensor
-
-    def repeat(self, k: int) -> Fleet:
-        """Each instance's row ``k`` times over (``k`` samples of each)."""
-        return Fleet(*(t.repeat_interleave(k, dim=0) for t in (self.ranges, self.xy, self.prizes)))
-
-
-def allocation_features(
-    count: Tensor, prize: Tensor, where: Tensor, task_xy: Tensor, n_tasks: int, total: Tensor
-) -> Tensor:
-    """[..., V, 6] what each UAV holds before a step, from the sums over its tasks.
-
-    count, prize: [..., V] its number of tasks and their prize; where: [..., V, 2]
-    the sum of their coordinates; task_xy: [..., 2] the current task; total: [...]
-    the instance's prize. The features: has a task; share of the N tasks; share of
-    the prize; its tasks' centroid minus the current task (x, y) and that distance.
-    All are 0 for a UAV without a task. The sums are float64, so the sequential
-    decoder and the one-pass re-score (a cumulative sum) agree.
-    """
-    has = count > 0
-    centroid = where / count.clamp(min=1)[..., None]
-    offset = torch.where(has[..., None], centroid - task_xy[..., None, :], 0.0)
-    share = prize / total.clamp(min=1e-12)[..., None]
-    return torch.cat(
-        [
-            has[..., None].to(offset.dtype),
-            (count / max(n_tasks, 1))[..., None],
-            share[..., None],
-            offset,
-            offset.norm(dim=-1, keepdim=True),
-        ],
-        dim=-1,
-    ).float()
 
 
 class FleetAllocationPolicy(nn.Module):
@@ -113,15 +56,13 @@ class FleetAllocationPolicy(nn.Module):
         self.embed_depot = nn.Linear(4, d)
         self.embed_task = nn.Linear(3, d)
         self.encoder = Encoder(d, cfg.n_heads, cfg.n_layers, cfg.ff_hidden)
-        self.project_context = nn.Linear(d + 1 + N_FEATURES, d)
+        self.project_context = nn.Linear(d + 1, d)
         self.exchange = nn.Linear(d, d, bias=False)
         self.context_ff = nn.Sequential(
             nn.Linear(d, cfg.ff_hidden), nn.ReLU(), nn.Linear(cfg.ff_hidden, d)
         )
         self.project_task = nn.Linear(d, d)
         self.score_out = nn.Linear(d, 1, bias=False)
-        # torch leaves this hook API untyped.
-        self.register_load_state_dict_pre_hook(_widen_context)  # type: ignore[no-untyped-call]
 
     def encode(self, coords: Tensor, prizes: Tensor, end: Tensor | None) -> Tensor:
         """coords: [B, N+1, 2] (depot at 0); prizes: [B, N]; end: [B, 2] or None.
@@ -135,13 +76,13 @@ class FleetAllocationPolicy(nn.Module):
         out: Tensor = self.encoder(torch.cat([depot, tasks], dim=1))
         return out
 
-    def _logp(self, context: Tensor, ranges: Tensor, features: Tensor, task: Tensor) -> Tensor:
-        """context: [..., V, d] pooled subsets; ranges: [..., V]; features: [..., V, 6]
-        (:func:`allocation_features`); task: [..., d] the projected current task
-        (``W_t h_t``). Returns log p [..., V] in fp32."""
+    def _logp(self, context: Tensor, ranges: Tensor, task: Tensor) -> Tensor:
+        """context: [..., V, d] pooled subsets; ranges: [..., V]; task: [..., d] the
+        projected current task (``W_t h_t``). Returns log p [..., V] in fp32."""
         alive = ranges > 0  # [..., V]
-        inputs = [context, ranges[..., None].to(context.dtype), features.to(context.dtype)]
-        g = torch.relu(self.project_context(torch.cat(inputs, -1)))
+        g = torch.relu(
+            self.project_context(torch.cat([context, ranges[..., None].to(context.dtype)], -1))
+        )
         weight = alive[..., None].to(g.dtype)
         mean = (g * weight).sum(dim=-2, keepdim=True) / weight.sum(dim=-2, keepdim=True)
         g = g + self.exchange(mean)
@@ -150,29 +91,22 @@ class FleetAllocationPolicy(nn.Module):
         return torch.log_softmax(logits.masked_fill(~alive, float("-inf")), dim=-1)
 
     def decode_sequential(
-        self, tasks: Tensor, fleet: Fleet, decode: Decode, generator: torch.Generator | None
+        self, tasks: Tensor, ranges: Tensor, decode: Decode, generator: torch.Generator | None
     ) -> tuple[Tensor, Tensor]:
-        """Step-by-step decoding. tasks: [BS, N, d]; ``fleet`` of the same BS rows.
+        """Step-by-step decoding. tasks: [BS, N, d]; ranges: [BS, V].
 
         Returns (uav [BS, N], log p of each chosen action [BS, N]).
         """
         bs, n, d = tasks.shape
-        ranges = fleet.ranges
         v = int(ranges.shape[1])
         task_term = self.project_task(tasks)  # [BS, N, d], once for every step
         context = tasks.new_zeros(bs, v, d)
         has_task = torch.zeros(bs, v, 1, dtype=torch.bool, device=tasks.device)
-        xy, prizes = fleet.xy.double(), fleet.prizes.double()
-        total = prizes.sum(1)
-        count = xy.new_zeros(bs, v)
-        prize = xy.new_zeros(bs, v)
-        where = xy.new_zeros(bs, v, 2)
         rows = torch.arange(bs, device=tasks.device)
         chosen: list[Tensor] = []
         logp_chosen: list[Tensor] = []
         for t in range(n):
-            features = allocation_features(count, prize, where, xy[:, t], n, total)
-            logp = self._logp(context, ranges, features, task_term[:, t])
+            logp = self._logp(context, ranges, task_term[:, t])
             a = choose(logp, decode, generator)
             chosen.append(a)
             logp_chosen.append(logp.gather(1, a[:, None]).squeeze(1))
@@ -180,45 +114,33 @@ class FleetAllocationPolicy(nn.Module):
             mine = context[rows, a]
             context[rows, a] = torch.where(has_task[rows, a], torch.maximum(mine, task), task)
             has_task[rows, a] = True
-            count[rows, a] += 1.0
-            prize[rows, a] += prizes[:, t]
-            where[rows, a] += xy[:, t]
         if n == 0:
             dtype = torch.promote_types(tasks.dtype, torch.float32)
             return tasks.new_zeros(bs, 0, dtype=torch.long), tasks.new_zeros(bs, 0, dtype=dtype)
         return torch.stack(chosen, dim=1), torch.stack(logp_chosen, dim=1)
 
-    def score(self, tasks: Tensor, uav: Tensor, fleet: Fleet) -> Tensor:
+    def score(self, tasks: Tensor, uav: Tensor, ranges: Tensor) -> Tensor:
         """Log p of every step of a given allocation, all steps at once ([BS, N]);
-        the contexts are gathered as in :meth:`AllocationPolicy.score`, the features
-        from cumulative sums over the steps before each."""
+        the contexts are gathered as in :meth:`AllocationPolicy.score`."""
         bs, n, d = tasks.shape
-        v = int(fleet.ranges.shape[1])
+        v = int(ranges.shape[1])
         with torch.no_grad():
             source = context_sources(tasks.detach(), uav, v)  # [BS, N*V, d]
-            mine = nn.functional.one_hot(uav, v).double()  # [BS, N, V]
-            xy, prizes = fleet.xy.double(), fleet.prizes.double()
-            count = mine.cumsum(1) - mine  # before step t
-            prize = (mine * prizes[..., None]).cumsum(1) - mine * prizes[..., None]
-            placed = mine[..., None] * xy[:, :, None, :]  # [BS, N, V, 2]
-            where = placed.cumsum(1) - placed
-            total = prizes.sum(1)[:, None].expand(bs, n)
-            features = allocation_features(count, prize, where, xy, n, total)
         padded = torch.cat([tasks, tasks.new_zeros(bs, 1, d)], dim=1)
         context = padded.gather(1, source).view(bs, n, v, d)
-        per_step = fleet.ranges[:, None, :].expand(bs, n, v)
-        logp = self._logp(context, per_step, features, self.project_task(tasks))  # [BS, N, V]
+        per_step = ranges[:, None, :].expand(bs, n, v)
+        logp = self._logp(context, per_step, self.project_task(tasks))  # [BS, N, V]
         return logp.gather(2, uav[..., None]).squeeze(2)
 
     def allocate(
         self,
         tasks: Tensor,
-        fleet: Fleet,
+        ranges: Tensor,
         decode: Decode = "greedy",
         samples: int = 1,
         generator: torch.Generator | None = None,
     ) -> Allocation:
-        """Allocate from the encoded tasks [B, N, d] to the UAVs of ``fleet``.
+        """Allocate from the encoded tasks [B, N, d] to UAVs of ``ranges`` [B, V].
 
         As :meth:`AllocationPolicy.allocate`: decoded in fp32 without gradients,
         then re-scored in one pass when autograd is on.
@@ -227,39 +149,20 @@ class FleetAllocationPolicy(nn.Module):
             raise ValueError(f"decode must be 'greedy' or 'sample', got {decode!r}")
         if samples < 1:
             raise ValueError("samples must be >= 1")
-        b, n, _ = tasks.shape
-        ranges = fleet.ranges
-        if ranges.dim() != 2 or ranges.shape[0] != b or ranges.shape[1] < 1:
-            raise ValueError(f"ranges must be [B, V] for {b} instances")
-        if fleet.xy.shape != (b, n, 2) or fleet.prizes.shape != (b, n):
-            raise ValueError(f"the fleet's xy and prizes must be [B, N, 2] and [B, N] for {b}, {n}")
+        if ranges.dim() != 2 or ranges.shape[0] != tasks.shape[0] or ranges.shape[1] < 1:
+            raise ValueError(f"ranges must be [B, V] for {tasks.shape[0]} instances")
         if not bool((ranges > 0).any(dim=1).all()):
             raise ValueError("every instance needs at least one UAV with a range > 0")
-        fleet = Fleet(ranges.to(torch.float32), fleet.xy, fleet.prizes)
+        b, n, _ = tasks.shape
+        ranges = ranges.to(torch.float32)
         if samples > 1:
             tasks = tasks.repeat_interleave(samples, dim=0)
-            fleet = fleet.repeat(samples)
+            ranges = ranges.repeat_interleave(samples, dim=0)
         with torch.no_grad(), torch.autocast(tasks.device.type, enabled=False):
-            uav, logp = self.decode_sequential(tasks.detach().float(), fleet, decode, generator)
+            uav, logp = self.decode_sequential(tasks.detach().float(), ranges, decode, generator)
         if torch.is_grad_enabled() and n > 0:
-            logp = self.score(tasks, uav, fleet)
+            logp = self.score(tasks, uav, ranges)
         return Allocation(uav=uav.view(b, samples, n), log_likelihood=logp.sum(1).view(b, samples))
-
-
-def _widen_context(
-    module: FleetAllocationPolicy, state: dict[str, Any], prefix: str, *args: Any, **kwargs: Any
-) -> None:
-    """Weights saved before the allocation features (``project_context`` over
-    ``[pool, range]`` only) load with their columns at 0: the model then allocates
-    exactly as it did, and training can start to use them."""
-    key = f"{prefix}project_context.weight"
-    w = state.get(key)
-    if (
-        isinstance(w, Tensor)
-        and w.dim() == 2
-        and w.shape[1] == module.project_context.in_features - N_FEATURES
-    ):
-        state[key] = torch.cat([w, w.new_zeros(w.shape[0], N_FEATURES)], dim=1)
 
 
 def build_upper(config: UpperModelConfig) -> AllocationPolicy | FleetAllocationPolicy:

@@ -12,12 +12,7 @@ from models.lower.subproblems import Subproblem, pad_subproblems
 from models.problem.checker import check_solution, route_length
 from models.problem.instance import Instance
 from models.upper.allocation_model import UpperModelConfig
-from models.upper.fleet_model import (
-    N_FEATURES,
-    Fleet,
-    FleetAllocationPolicy,
-    allocation_features,
-)
+from models.upper.fleet_model import FleetAllocationPolicy
 
 SMALL = UpperModelConfig(embed_dim=16, n_heads=2, n_layers=1, ff_hidden=32, kind="fleet")
 LOWER = LowerModelConfig(embed_dim=16, n_heads=2, n_layers=1, ff_hidden=32, mission=True)
@@ -44,32 +39,28 @@ def test_one_model_allocates_to_any_fleet_and_rescoring_matches(v: int) -> None:
     model = FleetAllocationPolicy(SMALL)
     coords = torch.rand(3, 11, 2)
     prizes = torch.rand(3, 10)
-    fleet = Fleet(torch.rand(3, v) + 1.0, coords[:, 1:], prizes)
+    ranges = torch.rand(3, v) + 1.0
     tasks = model.encode(coords, prizes, torch.rand(3, 2))[:, 1:]
     with torch.no_grad():
         uav, logp = model.decode_sequential(
-            tasks, fleet, "sample", torch.Generator().manual_seed(1)
+            tasks, ranges, "sample", torch.Generator().manual_seed(1)
         )
     assert uav.shape == (3, 10)
     assert int(uav.max()) < v
     assert int(uav.min()) >= 0
     # The one-pass re-score gives the sequential decoder's log-likelihood.
-    torch.testing.assert_close(model.score(tasks, uav, fleet), logp, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(model.score(tasks, uav, ranges), logp, atol=1e-5, rtol=1e-5)
 
 
 def test_the_decoder_is_equivariant_to_the_order_of_the_uavs() -> None:
     torch.manual_seed(0)
     model = FleetAllocationPolicy(SMALL).eval()
-    coords, prizes = torch.rand(2, 9, 2), torch.rand(2, 8)
-    tasks = model.encode(coords, prizes, None)[:, 1:]
+    tasks = model.encode(torch.rand(2, 9, 2), torch.rand(2, 8), None)[:, 1:]
     ranges = torch.tensor([[1.0, 2.0, 1.5], [0.5, 2.5, 1.2]])
     perm = torch.tensor([2, 0, 1])
     with torch.no_grad():
-        uav, _ = model.decode_sequential(
-            tasks, Fleet(ranges, coords[:, 1:], prizes), "greedy", None
-        )
-        permuted = Fleet(ranges[:, perm], coords[:, 1:], prizes)
-        uav_p, _ = model.decode_sequential(tasks, permuted, "greedy", None)
+        uav, _ = model.decode_sequential(tasks, ranges, "greedy", None)
+        uav_p, _ = model.decode_sequential(tasks, ranges[:, perm], "greedy", None)
     # UAV k of the permuted fleet is UAV perm[k] of the original.
     torch.testing.assert_close(perm[uav_p], uav)
 
@@ -126,25 +117,20 @@ def test_the_policy_trains_through_the_rescored_log_likelihood() -> None:
 def test_padded_fleets_share_a_batch_and_absent_uavs_get_nothing() -> None:
     torch.manual_seed(1)
     model = FleetAllocationPolicy(SMALL).eval()
-    coords, prizes = torch.rand(2, 13, 2), torch.rand(2, 12)
-    tasks = model.encode(coords, prizes, None)[:, 1:]
+    tasks = model.encode(torch.rand(2, 13, 2), torch.rand(2, 12), None)[:, 1:]
     # Instance 0 has 2 UAVs, instance 1 has 4, padded to 4 slots with range 0.
     ranges = torch.tensor([[1.5, 2.0, 0.0, 0.0], [1.5, 2.0, 1.7, 2.2]])
-    fleet = Fleet(ranges, coords[:, 1:], prizes)
-    first = Fleet(ranges[:1, :2], coords[:1, 1:], prizes[:1])
     with torch.no_grad():
         uav, logp = model.decode_sequential(
-            tasks, fleet, "sample", torch.Generator().manual_seed(2)
+            tasks, ranges, "sample", torch.Generator().manual_seed(2)
         )
-        alone, _ = model.decode_sequential(tasks[:1], first, "greedy", None)
-        padded, _ = model.decode_sequential(
-            tasks[:1], Fleet(ranges[:1], coords[:1, 1:], prizes[:1]), "greedy", None
-        )
+        alone, _ = model.decode_sequential(tasks[:1], ranges[:1, :2], "greedy", None)
+        padded, _ = model.decode_sequential(tasks[:1], ranges[:1], "greedy", None)
     assert int(uav[0].max()) <= 1
     assert torch.isfinite(logp).all()
     # Padding changes nothing for the small fleet.
     torch.testing.assert_close(padded, alone)
-    torch.testing.assert_close(model.score(tasks, uav, fleet), logp, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(model.score(tasks, uav, ranges), logp, atol=1e-5, rtol=1e-5)
 
 
 def test_weights_from_paper_models_start_where_the_paper_models_are() -> None:
@@ -174,63 +160,3 @@ def test_weights_from_paper_models_start_where_the_paper_models_are() -> None:
     with torch.no_grad():
         a, b = plain.eval()(batch), mission.eval()(batch)
     torch.testing.assert_close(a.actions, b.actions)
-
-
-def test_allocation_features_by_hand() -> None:
-    # Two UAVs; UAV 0 holds tasks at (0, 0) and (1, 0) with prizes 1 and 3, UAV 1
-    # nothing; the current task is at (0.5, 1), the instance's prize is 8, N = 4.
-    count = torch.tensor([[2.0, 0.0]], dtype=torch.float64)
-    prize = torch.tensor([[4.0, 0.0]], dtype=torch.float64)
-    where = torch.tensor([[[1.0, 0.0], [0.0, 0.0]]], dtype=torch.float64)
-    task = torch.tensor([[0.5, 1.0]], dtype=torch.float64)
-    total = torch.tensor([8.0], dtype=torch.float64)
-    f = allocation_features(count, prize, where, task, 4, total)
-    expected = [[1.0, 0.5, 0.5, 0.0, -1.0, 1.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
-    torch.testing.assert_close(f, torch.tensor([expected]))
-
-
-def test_weights_from_before_the_features_load_with_those_columns_at_0() -> None:
-    """A checkpoint whose context layer saw only [pool, range] (the first shipped
-    V-agnostic model) loads with the feature columns at 0."""
-    torch.manual_seed(4)
-    model = FleetAllocationPolicy(SMALL).eval()
-    state = model.state_dict()
-    old = dict(state)
-    old["project_context.weight"] = state["project_context.weight"][:, :-N_FEATURES].clone()
-    loaded = FleetAllocationPolicy(SMALL)
-    loaded.load_state_dict(old)
-    w = loaded.project_context.weight
-    assert torch.equal(w[:, -N_FEATURES:], torch.zeros_like(w[:, -N_FEATURES:]))
-    assert torch.equal(w[:, :-N_FEATURES], old["project_context.weight"])
-    bad = dict(old, **{"project_context.weight": state["project_context.weight"][:, :5]})
-    with pytest.raises(RuntimeError, match="size mismatch"):  # any other width is refused
-        FleetAllocationPolicy(SMALL).load_state_dict(bad)
-
-
-@pytest.mark.parametrize("seed", range(4))
-def test_the_features_follow_the_allocation_so_far(seed: int) -> None:
-    """Property: before each step, the features of a sampled allocation are what
-    the tasks already given to each UAV say (recounted from the allocation)."""
-    torch.manual_seed(seed)
-    model = FleetAllocationPolicy(SMALL).eval()
-    coords, prizes = torch.rand(2, 10, 2), torch.rand(2, 9)
-    fleet = Fleet(torch.rand(2, 3) + 1.0, coords[:, 1:], prizes)
-    tasks = model.encode(coords, prizes, None)[:, 1:]
-    with torch.no_grad():
-        uav, _ = model.decode_sequential(tasks, fleet, "sample", torch.Generator().manual_seed(9))
-    xy, p = coords[:, 1:].double(), prizes.double()
-    for b in range(2):
-        for t in range(9):
-            for u in range(3):
-                mine = [j for j in range(t) if int(uav[b, j]) == u]
-                count = torch.tensor([[float(len(mine))]], dtype=torch.float64)
-                prize = p[b, mine].sum().reshape(1, 1)
-                where = xy[b, mine].sum(0).reshape(1, 1, 2)
-                f = allocation_features(count, prize, where, xy[b, t][None], 9, p[b].sum()[None])
-                assert float(f[0, 0, 0]) == float(len(mine) > 0)
-                if mine:
-                    centre = xy[b, mine].mean(0)
-                    assert float(f[0, 0, 1]) == pytest.approx(len(mine) / 9)
-                    assert float(f[0, 0, 5]) == pytest.approx(
-                        float((centre - xy[b, t]).norm()), abs=1e-6
-                    )
