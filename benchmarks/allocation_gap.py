@@ -27,7 +27,9 @@ import numpy as np
 import torch
 
 from classical.pyvrp_solver import solve_pyvrp
-from models.dldrl import allocate_tasks, encode_tasks, normalised_batch, solve_dldrl
+from models.dldrl import UpperPolicy, allocate_tasks, encode_tasks, normalised_batch, solve_dldrl
+from models.lower.attention_model import AttentionModel
+from models.lower.subproblems import Layout
 from models.problem.checker import check_solution
 from models.problem.instance import Instance, Solution
 from models.problem.missions import MissionSpec, mission_instances
@@ -63,10 +65,14 @@ def uav_missions(instance: Instance, allocation: np.ndarray) -> list[Instance]:
     return out
 
 
-def measure(model: str, v: int, count: int, seed: int, time_limit: float) -> dict[str, float]:
-    upper, lower, layout = load_dldrl_models(model)
-    if not isinstance(upper, FleetAllocationPolicy):
-        raise SystemExit(f"{model}: not a V-agnostic (fleet) model")
+def measure(
+    models: tuple[UpperPolicy, AttentionModel, Layout],
+    v: int,
+    count: int,
+    seed: int,
+    time_limit: float,
+) -> dict[str, float]:
+    upper, lower, layout = models
     spec = MissionSpec(fleet=(v, v), ranges=(0.5, 3.5))
     instances = mission_instances(100, count, seed, spec)
     greedy = solve_dldrl(upper, lower, instances, "greedy", layout=layout)
@@ -95,10 +101,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--subset-time", type=float, default=0.3, help="PyVRP s per UAV")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
+    models = load_dldrl_models(args.model)
+    if not isinstance(models[0], FleetAllocationPolicy):
+        raise SystemExit(f"{args.model}: not a V-agnostic (fleet) model")
     print("| V | DL-DRL greedy | same allocation, PyVRP routes | PyVRP 1 s | UAVs with <= 1 task |")
     print("|---|---:|---:|---:|---:|")
     for v in args.uavs:
-        r = measure(args.model, v, args.count, args.seed, args.subset_time)
+        r = measure(models, v, args.count, args.seed, args.subset_time)
         print(
             f"| {v} | {r['dldrl']:.2f} | {r['rerouted']:.2f} | {r['pyvrp']:.2f} | "
             f"{r['idle']:.2f} of {v} |",

@@ -105,10 +105,8 @@ def ray_head(tmp_path_factory):
         os.killpg(head.pid, 9)
 
 
-def test_ray_job_submit_trains_tracks_and_registers(ray_head, tracking_uri, tmp_path):
-    address, env = ray_head
-    store = tmp_path / "store"
-    job = subprocess.run(
+def _submit(address: str, env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
         [
             BIN / "ray",
             "job",
@@ -120,20 +118,20 @@ def test_ray_job_submit_trains_tracks_and_registers(ray_head, tracking_uri, tmp_
             "--",
             str(BIN / "python"),
             "pipeline/run_its.py",
-            "--config",
-            TINY,
-            "--store",
-            str(store),
-            "--tracking-uri",
-            tracking_uri,
-            "--run-id",
-            "tiny-job",
+            *args,
         ],
         env=env,
         capture_output=True,
         text=True,
         timeout=900,
     )
+
+
+def test_ray_job_submit_trains_tracks_and_registers(ray_head, tracking_uri, tmp_path):
+    address, env = ray_head
+    store = tmp_path / "store"
+    job = _submit(address, env, "--config", TINY, "--store", str(store),
+                  "--tracking-uri", tracking_uri, "--run-id", "tiny-job")  # fmt: skip
     assert job.returncode == 0, job.stdout[-3000:] + job.stderr[-3000:]
     assert "joined the Ray cluster" in job.stdout  # not an embedded one
     assert "tiny-job: finished at step 24/24" in job.stdout
@@ -210,28 +208,6 @@ def test_ray_job_submit_trains_tracks_and_registers(ray_head, tracking_uri, tmp_
         model = mlflow.pyfunc.load_model("models:/dldrl-u4-n20@champion")
         out = model.predict([instance_to_dict(instances[0])])
     assert out[0]["routes"] == [[int(t) for t in r] for r in solutions[0].routes]
-
-
-def _submit(address: str, env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [
-            BIN / "ray",
-            "job",
-            "submit",
-            "--address",
-            address,
-            "--working-dir",
-            str(REPO),
-            "--",
-            str(BIN / "python"),
-            "pipeline/run_its.py",
-            *args,
-        ],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
 
 
 def test_ray_job_submit_trains_on_a_zarr_set_and_resumes(ray_head, tracking_uri, tmp_path):
