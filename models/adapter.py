@@ -125,12 +125,24 @@ def route_allocation(
     """Route every UAV of every instance greedily with ``lower``, in one batch
     (``max_length`` and ``end`` as in :func:`subproblems_from_allocation`)."""
     subs = subproblems_from_allocation(coords, prizes, max_length, uav, n_uavs, layout, end)
+    # UAVs given no task (absent ones in a padded fleet, or unlucky samples) are not
+    # routed: they stay home with nothing collected, which is what the decoder gives
+    # them, and in eval mode no subset's route depends on the others in its batch.
+    busy = subs.choosable.any(dim=1)
+    rows = busy.nonzero().squeeze(1)
+    everyone = bool(busy.all()) or rows.numel() == 0
     was_training = lower.training
     lower.eval()
     with torch.no_grad():
-        roll = lower(subs, "greedy")
+        roll = lower(subs if everyone else subs.index(rows), "greedy")
     lower.train(was_training)
     b = coords.shape[0]
-    return Routing(
-        prize=(-roll.cost[:, 0]).view(b, n_uavs), actions=roll.actions[:, 0], subproblems=subs
-    )
+    prize, actions = -roll.cost[:, 0], roll.actions[:, 0]
+    if not everyone:
+        prize = torch.zeros(b * n_uavs, dtype=prize.dtype, device=prize.device).index_copy(
+            0, rows, prize
+        )
+        actions = torch.zeros(
+            b * n_uavs, actions.shape[1], dtype=actions.dtype, device=actions.device
+        ).index_copy(0, rows, actions)
+    return Routing(prize=prize.view(b, n_uavs), actions=actions, subproblems=subs)

@@ -165,18 +165,35 @@ class AttentionModel(nn.Module):
         logit_k_t = logit_k.transpose(-1, -2).contiguous()
 
         state = OPState.initialize(batch)
+        # Without gradients, finished routes leave the batch (Kool's shrink_size):
+        # their remaining steps would only pick the depot again, at full cost. With
+        # gradients every step keeps the whole batch, so autograd sees one graph.
+        shrink = not torch.is_grad_enabled()
+        alive = torch.arange(bs, device=emb.device)  # rows of the full batch still decoded
+        prize = torch.zeros(bs, dtype=state.prize.dtype, device=emb.device)
+        length = torch.zeros(bs, dtype=state.length.dtype, device=emb.device)
         steps_logp: list[Tensor] = []
         actions: list[Tensor] = []
         while not state.done():
+            if shrink and _worth_shrinking(state.finished):
+                keep = (~state.finished).nonzero().squeeze(1)
+                gone = alive[state.finished]
+                prize[gone] = state.prize[state.finished]
+                length[gone] = state.length[state.finished]
+                alive, state = alive[keep], state.select(keep)
+                emb, fixed, gk_t, gv, logit_k_t = (
+                    t[keep] for t in (emb, fixed, gk_t, gv, logit_k_t)
+                )
+            rows = alive.shape[0]
             mask = state.mask()
             cur = emb.gather(1, state.prev[:, None, None].expand(-1, 1, d))
             remaining = state.remaining().to(emb.dtype)[:, None, None]
-            query = fixed + self.project_step(torch.cat([cur, remaining], dim=-1))  # [BS,1,d]
-            q = query.view(bs, 1, h, d // h).transpose(1, 2)  # [BS, H, 1, d/H]
-            compat = (q @ gk_t) / math.sqrt(d // h)  # [BS, H, 1, n+1]
+            query = fixed + self.project_step(torch.cat([cur, remaining], dim=-1))  # [R,1,d]
+            q = query.view(rows, 1, h, d // h).transpose(1, 2)  # [R, H, 1, d/H]
+            compat = (q @ gk_t) / math.sqrt(d // h)  # [R, H, 1, n+1]
             compat = compat.masked_fill(mask[:, None, None, :], float("-inf"))
-            heads = torch.softmax(compat, dim=-1) @ gv  # [BS, H, 1, d/H]
-            glimpse = self.project_out(heads.transpose(1, 2).reshape(bs, 1, d))
+            heads = torch.softmax(compat, dim=-1) @ gv  # [R, H, 1, d/H]
+            glimpse = self.project_out(heads.transpose(1, 2).reshape(rows, 1, d))
             # fp32 from here even under bf16 autocast: the choice is made on these.
             logits = (glimpse @ logit_k_t).squeeze(1).float() / math.sqrt(d)
             logits = self.config.tanh_clip * torch.tanh(logits)
@@ -186,20 +203,35 @@ class AttentionModel(nn.Module):
             else:
                 action = torch.multinomial(logp.exp(), 1, generator=generator).squeeze(1)
             # Finished routes are forced to the depot with probability 1: log p = 0.
-            steps_logp.append(logp.gather(1, action[:, None]).squeeze(1))
+            chosen = logp.gather(1, action[:, None]).squeeze(1)
+            if rows < bs:  # routes that left the batch stay at the depot, log p = 0
+                chosen = torch.zeros(bs, dtype=chosen.dtype, device=emb.device).index_copy(
+                    0, alive, chosen
+                )
+                action = torch.zeros(bs, dtype=action.dtype, device=emb.device).index_copy(
+                    0, alive, action
+                )
+            steps_logp.append(chosen)
             actions.append(action)
-            state = state.update(action)
+            state = state.update(action if rows == bs else action[alive])
+        # Every route has finished at the depot (node 0), its return already flown.
+        prize[alive] = state.prize
+        length[alive] = state.length
         ll = torch.stack(steps_logp, dim=1).sum(1)
         acts = torch.stack(actions, dim=1)
-        length = state.length
-        if not state.has_end:  # with an end depot, the finishing step flew there
-            length = length + state._from_prev().gather(1, state.prev[:, None]).squeeze(1)
         return LowerRollout(
-            cost=(-state.prize).view(b, samples),
+            cost=(-prize).view(b, samples),
             log_likelihood=ll.view(b, samples),
             actions=acts.view(b, samples, -1),
             length=length.view(b, samples),
         )
+
+
+def _worth_shrinking(finished: Tensor) -> bool:
+    """Drop finished routes once they are a quarter of the rows decoded (and at least
+    8): each drop copies the decoder's per-route tensors, so not at every step."""
+    done = int(finished.sum())
+    return done >= 8 and 4 * done >= finished.shape[0]
 
 
 def routes_from_actions(actions: Tensor, task_ids: Tensor) -> list[list[int]]:

@@ -104,6 +104,20 @@ class OPState(NamedTuple):
             step=self.step + 1,
         )
 
+    def select(self, rows: Tensor) -> OPState:
+        """The same state restricted to ``rows`` ([R] int64): every per-route tensor."""
+        return self._replace(
+            coords=self.coords[rows],
+            to_depot=self.to_depot[rows],
+            max_length=self.max_length[rows],
+            prizes=self.prizes[rows],
+            visited=self.visited[rows],
+            prev=self.prev[rows],
+            length=self.length[rows],
+            prize=self.prize[rows],
+            finished=self.finished[rows],
+        )
+
     def done(self) -> bool:
         return bool(self.finished.all())
 
