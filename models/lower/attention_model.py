@@ -133,11 +133,15 @@ class AttentionModel(nn.Module):
         decode: Decode = "greedy",
         samples: int = 1,
         generator: torch.Generator | None = None,
+        shrink: bool = True,
     ) -> LowerRollout:
         """Decode ``samples`` routes per subproblem.
 
         With ``decode="greedy"`` every sample is the same, so use ``samples=1``.
         ``generator`` drives sampling; the model never reseeds anything itself.
+        ``shrink``: finished routes leave the batch (Kool's ``shrink_size``), with or
+        without gradients; greedy routes are the same either way, sampled ones are
+        drawn in another order from ``generator``.
         """
         if decode not in ("greedy", "sample"):
             raise ValueError(f"decode must be 'greedy' or 'sample', got {decode!r}")
@@ -165,10 +169,9 @@ class AttentionModel(nn.Module):
         logit_k_t = logit_k.transpose(-1, -2).contiguous()
 
         state = OPState.initialize(batch)
-        # Without gradients, finished routes leave the batch (Kool's shrink_size):
-        # their remaining steps would only pick the depot again, at full cost. With
-        # gradients every step keeps the whole batch, so autograd sees one graph.
-        shrink = not torch.is_grad_enabled()
+        # Finished routes leave the batch: their remaining steps would only pick the
+        # depot again, at full cost. Under autograd the row selections are gathers,
+        # so the gradient is the full batch's.
         alive = torch.arange(bs, device=emb.device)  # rows of the full batch still decoded
         prize = torch.zeros(bs, dtype=state.prize.dtype, device=emb.device)
         length = torch.zeros(bs, dtype=state.length.dtype, device=emb.device)

@@ -1,5 +1,6 @@
-"""Inference-only savings in routing: finished routes leave the decoder's batch, and
-UAVs with no task are not routed. Both must give what the full batch gives."""
+"""Savings in routing: finished routes leave the decoder's batch (with or without
+gradients), and UAVs with no task are not routed. Both must give what the full batch
+gives."""
 
 from __future__ import annotations
 
@@ -44,17 +45,33 @@ def _subsets(seed: int, rows: int = 40, width: int = 12, end: bool = False) -> S
 
 @pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("end", [False, True])
-def test_greedy_decode_without_gradients_equals_the_full_batch(seed, end):
+def test_greedy_decode_equals_the_full_batch(seed, end):
     model = _model(seed, mission=end)
     batch = _subsets(seed, end=end)
-    with torch.enable_grad():  # gradients on: every step keeps the whole batch
-        full = model(batch, "greedy")
     with torch.no_grad():
+        full = model(batch, "greedy", shrink=False)
         shrunk = model(batch, "greedy")
     assert torch.equal(shrunk.actions, full.actions)
     assert torch.equal(shrunk.cost, full.cost)
     assert torch.equal(shrunk.length, full.length)
-    torch.testing.assert_close(shrunk.log_likelihood, full.log_likelihood.detach())
+    torch.testing.assert_close(shrunk.log_likelihood, full.log_likelihood)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_gradients_through_the_shrinking_batch_equal_the_full_batch(seed):
+    """REINFORCE's gradient of a greedy decode's log-likelihood, weighted per route."""
+    batch = _subsets(seed)
+    weight = torch.randn(batch.size, generator=torch.Generator().manual_seed(seed))
+    grads = []
+    for shrink in (False, True):
+        model = _model(seed).train()
+        roll = model(batch, "greedy", shrink=shrink)
+        (weight * roll.log_likelihood[:, 0]).sum().backward()
+        grads.append({k: p.grad for k, p in model.named_parameters() if p.grad is not None})
+    assert grads[0].keys() == grads[1].keys()
+    assert grads[0]
+    for name, g in grads[0].items():
+        torch.testing.assert_close(grads[1][name], g, rtol=1e-4, atol=1e-6, msg=name)
 
 
 def test_the_batch_really_shrinks(monkeypatch):
@@ -116,7 +133,7 @@ def test_unallocated_uavs_are_not_routed_and_collect_nothing(seed, monkeypatch):
     assert torch.all(skipped.actions.view(b, v, -1)[:, 3:] == 0)
     # Against routing every subset, the idle UAVs included, in one full batch.
     monkeypatch.undo()
-    with torch.enable_grad():
-        full = model(skipped.subproblems, "greedy")
+    with torch.no_grad():
+        full = model(skipped.subproblems, "greedy", shrink=False)
     assert torch.equal(skipped.prize.view(-1), -full.cost[:, 0])
     assert torch.equal(skipped.actions, full.actions[:, 0])
