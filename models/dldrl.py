@@ -35,7 +35,12 @@ from models.problem.batching import decode_plan, same_size_chunks
 from models.problem.checker import evaluate_routes, length_limit
 from models.problem.instance import Instance, Solution
 from models.problem.normalise import normalise
-from models.upper.allocation_model import Allocation, AllocationPolicy, Decode
+from models.upper.allocation_model import (
+    Allocation,
+    AllocationPolicy,
+    Decode,
+    check_temperature,
+)
 from models.upper.fleet_model import FleetAllocationPolicy
 
 #: Either upper policy: the paper's fixed-V one or the V-agnostic one.
@@ -110,6 +115,7 @@ def allocate_tasks(
     decode: str,
     samples: int,
     generator: torch.Generator | None,
+    temperature: float = 1.0,
 ) -> Allocation:
     """``upper.allocate`` on encoded tasks; the V-agnostic model takes the batch's ranges."""
     if decode not in ("greedy", "sample"):
@@ -118,8 +124,8 @@ def allocate_tasks(
     if isinstance(upper, FleetAllocationPolicy):
         fleet_size(upper, batch)  # a clear error without ranges
         assert batch.ranges is not None
-        return upper.allocate(tasks, batch.ranges, mode, samples, generator)
-    return upper.allocate(tasks, mode, samples, generator)
+        return upper.allocate(tasks, batch.ranges, mode, samples, generator, temperature)
+    return upper.allocate(tasks, mode, samples, generator, temperature)
 
 
 def uniform_instance_batch(coords: np.ndarray, max_distance: float) -> InstanceBatch:
@@ -162,15 +168,25 @@ class DLDRLRollout:
 
 
 class DLDRLPolicy(nn.Module):
-    """Upper policy + frozen lower model, as one REINFORCE policy of the upper layer."""
+    """Upper policy + frozen lower model, as one REINFORCE policy of the upper layer.
+
+    ``temperature``: sampled allocations (the training rollouts) are drawn from, and
+    scored by, the policy at this temperature; greedy decodes are unchanged.
+    """
 
     def __init__(
-        self, upper: UpperPolicy, lower: AttentionModel, layout: Layout = "compact"
+        self,
+        upper: UpperPolicy,
+        lower: AttentionModel,
+        layout: Layout = "compact",
+        temperature: float = 1.0,
     ) -> None:
         super().__init__()
+        check_temperature(temperature)
         self.upper = upper
         self.lower = lower
         self.layout = layout
+        self.temperature = temperature
         # Not frozen with requires_grad=False: in ITS the lower trainer trains this
         # same module in its own phases. Here it only ever runs under no_grad.
         self.lower.eval()
@@ -192,7 +208,13 @@ class DLDRLPolicy(nn.Module):
         generator: torch.Generator | None = None,
     ) -> DLDRLRollout:
         alloc = allocate_tasks(
-            self.upper, encode_tasks(self.upper, batch), batch, decode, samples, generator
+            self.upper,
+            encode_tasks(self.upper, batch),
+            batch,
+            decode,
+            samples,
+            generator,
+            self.temperature if decode == "sample" else 1.0,
         )
         b, s, n = alloc.uav.shape
         rep = batch.repeat(s) if s > 1 else batch

@@ -200,11 +200,17 @@ class LayerTrainConfig:
     val_size: int = 1000
     optim: OptimConfig = field(default_factory=OptimConfig)
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
+    #: Sampling temperature of the training rollouts (the policy they are drawn from
+    #: and scored by is softmax(logits / temperature)); 1 is the paper. Only the
+    #: upper layer takes another value.
+    temperature: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("epoch_size", "batch_size", "val_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
+        if not (isinstance(self.temperature, (int, float)) and 0 < self.temperature < math.inf):
+            raise ValueError(f"temperature must be finite and > 0, got {self.temperature!r}")
 
 
 def upper_train_default() -> LayerTrainConfig:
@@ -256,6 +262,11 @@ class TrainingSetup:
             raise ValueError(
                 f"upper_model.n_uavs ({self.upper_model.n_uavs}) must equal problem.n_uavs "
                 f"({self.problem.n_uavs})"
+            )
+        if self.lower.temperature != 1.0:
+            raise ValueError(
+                f"lower.temperature must be 1 (only the upper layer samples at a "
+                f"temperature), got {self.lower.temperature}"
             )
         require_precision(self.precision, "precision")
         if self.layout not in LAYOUTS:

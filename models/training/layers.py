@@ -238,7 +238,7 @@ class UpperLayer:
         self.config = config
         self.instances = instances
         self.upper, self.lower = upper, lower
-        self.policy = DLDRLPolicy(upper, lower, config.layout)
+        self.policy = DLDRLPolicy(upper, lower, config.layout, config.upper.temperature)
         self.trainer: ReinforceTrainer[Any] = ReinforceTrainer(
             self.policy,
             build_baseline(config.upper.baseline, self.policy, self._eval_set, 256),

@@ -18,6 +18,7 @@ V is fixed at construction; N is free, so a model trained at N=80 solves N=1000.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, cast
 
@@ -94,14 +95,17 @@ class AllocationPolicy(nn.Module):
         out: Tensor = self.encoder(h)
         return out
 
-    def _contexts_to_logp(self, context: Tensor, task_term: Tensor) -> Tensor:
-        """context: [..., V*d] pooled subsets; task_term: [..., V]. Returns log p [..., V]."""
+    def _contexts_to_logp(
+        self, context: Tensor, task_term: Tensor, temperature: float = 1.0
+    ) -> Tensor:
+        """context: [..., V*d] pooled subsets; task_term: [..., V]. Returns log p [..., V]
+        of the policy at ``temperature`` (softmax of logits / temperature)."""
         d = self.config.embed_dim
         subsets = self.subset_ff(self.project_subsets(context))  # H_t^TS, eq. 17
         # eq. 18 with W2 split into its subset half (the task half is in task_term).
         logits = nn.functional.linear(subsets, self.head.weight[:, :d]) + task_term
         logits = logits.float()  # fp32 probabilities even under bf16 autocast
-        return torch.log_softmax(logits, dim=-1)
+        return torch.log_softmax(tempered(logits, temperature), dim=-1)
 
     def _task_term(self, tasks: Tensor) -> Tensor:
         """[..., N, V]: the current-task half of eq. 18, for every task at once."""
@@ -109,7 +113,11 @@ class AllocationPolicy(nn.Module):
         return nn.functional.linear(tasks, self.head.weight[:, d:], self.head.bias)
 
     def decode_sequential(
-        self, tasks: Tensor, decode: Decode, generator: torch.Generator | None
+        self,
+        tasks: Tensor,
+        decode: Decode,
+        generator: torch.Generator | None,
+        temperature: float = 1.0,
     ) -> tuple[Tensor, Tensor]:
         """Step-by-step decoding (the reference). tasks: [BS, N, d].
 
@@ -137,7 +145,7 @@ class AllocationPolicy(nn.Module):
             hidden = f.linear(context.view(bs, v * d), proj.weight, proj.bias)
             hidden = f.linear(f.relu(f.linear(hidden, ff1.weight, ff1.bias)), ff2.weight, ff2.bias)
             logits = (f.linear(hidden, w_sub) + task_term[:, t]).float()
-            logp = torch.log_softmax(logits, dim=-1)
+            logp = torch.log_softmax(tempered(logits, temperature), dim=-1)
             a = choose(logp, decode, generator)
             chosen.append(a)
             logp_chosen.append(logp.gather(1, a[:, None]).squeeze(1))
@@ -152,7 +160,7 @@ class AllocationPolicy(nn.Module):
             return tasks.new_zeros(bs, 0, dtype=torch.long), tasks.new_zeros(bs, 0, dtype=dtype)
         return torch.stack(chosen, dim=1), torch.stack(logp_chosen, dim=1)
 
-    def score(self, tasks: Tensor, uav: Tensor) -> Tensor:
+    def score(self, tasks: Tensor, uav: Tensor, temperature: float = 1.0) -> Tensor:
         """Log p of every step of a given allocation, all steps at once.
 
         tasks: [BS, N, d]; uav: [BS, N]. Returns [BS, N]. The context of step t is,
@@ -169,7 +177,7 @@ class AllocationPolicy(nn.Module):
             source = context_sources(tasks.detach(), uav, v)  # [BS, N*V, d] in 0..N
         padded = torch.cat([tasks, tasks.new_zeros(bs, 1, d)], dim=1)  # row N: no task
         context = padded.gather(1, source).view(bs, n, v * d)
-        logp = self._contexts_to_logp(context, self._task_term(tasks))  # [BS, N, V]
+        logp = self._contexts_to_logp(context, self._task_term(tasks), temperature)
         return logp.gather(2, uav[..., None]).squeeze(2)
 
     def forward(
@@ -197,16 +205,19 @@ class AllocationPolicy(nn.Module):
         decode: Decode = "greedy",
         samples: int = 1,
         generator: torch.Generator | None = None,
+        temperature: float = 1.0,
     ) -> Allocation:
         """:meth:`forward` from the encoded tasks [B, N, d] (the depot row dropped).
 
         Lets a caller run the encoder in another precision than the sequential
-        decoder, whose small per-step matmuls gain nothing from bf16.
+        decoder, whose small per-step matmuls gain nothing from bf16. ``temperature``
+        divides the logits (sampling and the log-likelihood; greedy is unchanged).
         """
         if decode not in ("greedy", "sample"):
             raise ValueError(f"decode must be 'greedy' or 'sample', got {decode!r}")
         if samples < 1:
             raise ValueError("samples must be >= 1")
+        check_temperature(temperature)
         b, n, _ = tasks.shape
         if samples > 1:
             tasks = tasks.repeat_interleave(samples, dim=0)
@@ -214,10 +225,22 @@ class AllocationPolicy(nn.Module):
         # small), and fp32 keeps the sampled actions independent of an autocast the
         # caller may have around the encoder and the re-scoring.
         with torch.no_grad(), torch.autocast(tasks.device.type, enabled=False):
-            uav, logp = self.decode_sequential(tasks.detach().float(), decode, generator)
+            uav, logp = self.decode_sequential(
+                tasks.detach().float(), decode, generator, temperature
+            )
         if torch.is_grad_enabled() and n > 0:
-            logp = self.score(tasks, uav)
+            logp = self.score(tasks, uav, temperature)
         return Allocation(uav=uav.view(b, samples, n), log_likelihood=logp.sum(1).view(b, samples))
+
+
+def check_temperature(temperature: float) -> None:
+    if not (temperature > 0 and math.isfinite(temperature)):
+        raise ValueError(f"temperature must be finite and > 0, got {temperature}")
+
+
+def tempered(logits: Tensor, temperature: float) -> Tensor:
+    """``logits / temperature``; at 1 the logits themselves (bit for bit, no op)."""
+    return logits if temperature == 1.0 else logits / temperature
 
 
 def choose(logp: Tensor, decode: Decode, generator: torch.Generator | None) -> Tensor:

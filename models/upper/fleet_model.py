@@ -33,8 +33,10 @@ from models.upper.allocation_model import (
     AllocationPolicy,
     Decode,
     UpperModelConfig,
+    check_temperature,
     choose,
     context_sources,
+    tempered,
 )
 
 
@@ -76,9 +78,12 @@ class FleetAllocationPolicy(nn.Module):
         out: Tensor = self.encoder(torch.cat([depot, tasks], dim=1))
         return out
 
-    def _logp(self, context: Tensor, ranges: Tensor, task: Tensor) -> Tensor:
+    def _logp(
+        self, context: Tensor, ranges: Tensor, task: Tensor, temperature: float = 1.0
+    ) -> Tensor:
         """context: [..., V, d] pooled subsets; ranges: [..., V]; task: [..., d] the
-        projected current task (``W_t h_t``). Returns log p [..., V] in fp32."""
+        projected current task (``W_t h_t``). Returns log p [..., V] in fp32, of the
+        policy at ``temperature``."""
         alive = ranges > 0  # [..., V]
         g = torch.relu(
             self.project_context(torch.cat([context, ranges[..., None].to(context.dtype)], -1))
@@ -88,10 +93,16 @@ class FleetAllocationPolicy(nn.Module):
         g = g + self.exchange(mean)
         z = g + self.context_ff(g)
         logits = self.score_out(torch.tanh(z + task[..., None, :])).squeeze(-1).float()
+        logits = tempered(logits, temperature)
         return torch.log_softmax(logits.masked_fill(~alive, float("-inf")), dim=-1)
 
     def decode_sequential(
-        self, tasks: Tensor, ranges: Tensor, decode: Decode, generator: torch.Generator | None
+        self,
+        tasks: Tensor,
+        ranges: Tensor,
+        decode: Decode,
+        generator: torch.Generator | None,
+        temperature: float = 1.0,
     ) -> tuple[Tensor, Tensor]:
         """Step-by-step decoding. tasks: [BS, N, d]; ranges: [BS, V].
 
@@ -106,7 +117,7 @@ class FleetAllocationPolicy(nn.Module):
         chosen: list[Tensor] = []
         logp_chosen: list[Tensor] = []
         for t in range(n):
-            logp = self._logp(context, ranges, task_term[:, t])
+            logp = self._logp(context, ranges, task_term[:, t], temperature)
             a = choose(logp, decode, generator)
             chosen.append(a)
             logp_chosen.append(logp.gather(1, a[:, None]).squeeze(1))
@@ -119,7 +130,7 @@ class FleetAllocationPolicy(nn.Module):
             return tasks.new_zeros(bs, 0, dtype=torch.long), tasks.new_zeros(bs, 0, dtype=dtype)
         return torch.stack(chosen, dim=1), torch.stack(logp_chosen, dim=1)
 
-    def score(self, tasks: Tensor, uav: Tensor, ranges: Tensor) -> Tensor:
+    def score(self, tasks: Tensor, uav: Tensor, ranges: Tensor, temperature: float = 1.0) -> Tensor:
         """Log p of every step of a given allocation, all steps at once ([BS, N]);
         the contexts are gathered as in :meth:`AllocationPolicy.score`."""
         bs, n, d = tasks.shape
@@ -129,7 +140,7 @@ class FleetAllocationPolicy(nn.Module):
         padded = torch.cat([tasks, tasks.new_zeros(bs, 1, d)], dim=1)
         context = padded.gather(1, source).view(bs, n, v, d)
         per_step = ranges[:, None, :].expand(bs, n, v)
-        logp = self._logp(context, per_step, self.project_task(tasks))  # [BS, N, V]
+        logp = self._logp(context, per_step, self.project_task(tasks), temperature)
         return logp.gather(2, uav[..., None]).squeeze(2)
 
     def allocate(
@@ -139,12 +150,14 @@ class FleetAllocationPolicy(nn.Module):
         decode: Decode = "greedy",
         samples: int = 1,
         generator: torch.Generator | None = None,
+        temperature: float = 1.0,
     ) -> Allocation:
         """Allocate from the encoded tasks [B, N, d] to UAVs of ``ranges`` [B, V].
 
         As :meth:`AllocationPolicy.allocate`: decoded in fp32 without gradients,
-        then re-scored in one pass when autograd is on.
+        then re-scored in one pass when autograd is on; ``temperature`` likewise.
         """
+        check_temperature(temperature)
         if decode not in ("greedy", "sample"):
             raise ValueError(f"decode must be 'greedy' or 'sample', got {decode!r}")
         if samples < 1:
@@ -159,9 +172,11 @@ class FleetAllocationPolicy(nn.Module):
             tasks = tasks.repeat_interleave(samples, dim=0)
             ranges = ranges.repeat_interleave(samples, dim=0)
         with torch.no_grad(), torch.autocast(tasks.device.type, enabled=False):
-            uav, logp = self.decode_sequential(tasks.detach().float(), ranges, decode, generator)
+            uav, logp = self.decode_sequential(
+                tasks.detach().float(), ranges, decode, generator, temperature
+            )
         if torch.is_grad_enabled() and n > 0:
-            logp = self.score(tasks, uav, ranges)
+            logp = self.score(tasks, uav, ranges, temperature)
         return Allocation(uav=uav.view(b, samples, n), log_likelihood=logp.sum(1).view(b, samples))
 
 
