@@ -1,0 +1,52 @@
+"""Equal-CPU-time A/B of the upper layer's sampling temperature (issue 12 §0).
+
+By the end of its training the shipped U4-N80 upper policy is nearly deterministic
+(sampled allocations score about what greedy ones score), so the rollout baseline's
+advantage is near zero on most instances. Both runs continue that policy from the
+shipped weights with the paper's rollout baseline (1 000-instance challenge sets),
+Adam (1e-4, decay 0.995, clip 3), steps of 256 instances and epochs of 2 048, and
+route with the shipped lower layer, frozen. The only difference is the temperature
+the training rollouts are sampled and scored at. After every epoch the greedy
+objective on 200 fixed U4-N80 instances (seed 1234) is printed. Run the two side by
+side with one thread each::
+
+    .venv/bin/python -m benchmarks.compare_upper_temperature --temperature 1 --minutes 20 &
+    .venv/bin/python -m benchmarks.compare_upper_temperature --temperature 2 --minutes 20
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+
+from benchmarks.timed_training import AB_TASKS, AB_UAVS, train_upper_for
+from models.dldrl import DLDRLPolicy
+from models.training.baselines import RolloutBaseline
+from models.upper.dataset import UniformInstanceDataset
+from pipeline.its.local import load_dldrl_models
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--temperature", type=float, required=True)
+    ap.add_argument("--minutes", type=float, default=20.0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--model", default="checkpoints/dldrl-u4-n80.pt")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    upper, lower, layout = load_dldrl_models(args.model)
+    policy = DLDRLPolicy(upper, lower, layout, temperature=args.temperature)
+    baseline: RolloutBaseline[object] = RolloutBaseline(
+        policy, lambda k: UniformInstanceDataset.generate(AB_TASKS, 1000, 10**6 + k), 0.05, 256
+    )
+    print(
+        f"# upper training from {args.model}, temperature={args.temperature} "
+        f"U{AB_UAVS}-N{AB_TASKS} threads={args.threads}, rollout baseline",
+        flush=True,
+    )
+    train_upper_for(policy, baseline, AB_TASKS, args.minutes, decodes_per_step=256)
+
+
+if __name__ == "__main__":
+    main()
