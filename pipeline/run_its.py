@@ -9,7 +9,8 @@ and the project's MLflow store (``~/.dldrl``). Both must be absolute: a Ray job 
 in a temporary copy of the working directory. The script joins the running
 cluster (``ray.init(address="auto")``) or, when there is none, starts an embedded
 local Ray on 127.0.0.1; then it creates the ITS coordinator actor and waits for
-it, printing a line every 30 s. ``--resume RUN`` continues run RUN from its
+it, printing a line every 30 s. Ctrl-C (or SIGTERM) stops it, keeping every
+finished step, and prints how to resume; ``--resume RUN`` continues run RUN from its
 progress record in the store (the config comes from the record; ``--config`` may
 only raise ``its.epochs``).
 """
@@ -20,6 +21,7 @@ import argparse
 import dataclasses
 import logging
 import os
+import signal
 import socket
 import sys
 import tempfile
@@ -207,6 +209,10 @@ def check_resources(config: ITSRunConfig) -> None:
         )
 
 
+def _stop_on_signal(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     try:
@@ -231,12 +237,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         to_dict(config), store, run_id, tracking, instance_set
     )
     ref = coordinator.run.remote(args.max_steps)
+    # SIGTERM (a scheduler's stop) ends the run like Ctrl-C. This also replaces the
+    # handler Ray installs, which dumps a C++ stack trace at the user.
+    signal.signal(signal.SIGTERM, _stop_on_signal)
     t0 = time.perf_counter()
-    while True:
-        done, _ = ray.wait([ref], timeout=30.0)
-        if done:
-            break
-        print(f"run {run_id}: still training after {time.perf_counter() - t0:.0f} s", flush=True)
+    try:
+        while True:
+            done, _ = ray.wait([ref], timeout=30.0)
+            if done:
+                break
+            elapsed = time.perf_counter() - t0
+            print(f"run {run_id}: still training after {elapsed:.0f} s", flush=True)
+    except KeyboardInterrupt:
+        # The coordinator records each step as it finishes; the one in flight is
+        # redone on resume. Ray ends the run's actors when this driver exits.
+        print(
+            f"run {run_id}: stopped; every finished step is kept in {store}\n"
+            f"resume with: python pipeline/run_its.py --resume {run_id}",
+            flush=True,
+        )
+        return 130
     try:
         summary = ray.get(ref, timeout=60)
     except ray.exceptions.RayTaskError as exc:

@@ -161,11 +161,20 @@ class Learner:
         self.layer.load_state_dict(ckpt["state"])
         return self.layer.trainer.epoch
 
-    def weights(self) -> dict[str, torch.Tensor]:
-        """The trained model's state dict, on the CPU (sent by object reference)."""
+    def weights(self, which: str = "model") -> dict[str, torch.Tensor]:
+        """The trained model's state dict, on the CPU (sent by object reference).
+
+        ``which="baseline"``: the upper learner's rollout-baseline policy instead (the
+        last upper policy the baseline accepted).
+        """
         if self.layer is None:
             raise RuntimeError("learner not set up")
-        model = self.layer.upper if self.layer_name == "upper" else self.layer.lower
+        if which not in ("model", "baseline"):
+            raise ValueError(f"weights: which must be 'model' or 'baseline', got {which!r}")
+        if which == "baseline":
+            model = self._upper().baseline_upper()
+        else:
+            model = self.layer.upper if self.layer_name == "upper" else self.layer.lower
         return {k: v.detach().cpu() for k, v in model.state_dict().items()}
 
     # -- upper work -------------------------------------------------------------------

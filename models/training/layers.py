@@ -18,7 +18,7 @@ StoredInstances` the caller opened and passes in.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -276,7 +276,25 @@ class UpperLayer:
         metrics["upper/val_greedy_objective"] = -float(
             greedy_costs(self.policy, self.validation(), 256).mean()
         )
+        rollout = self._rollout()
+        if stats.baseline_updated and rollout is not None:
+            # The new baseline (this epoch's policy) on its new evaluation set: what a
+            # later refresh with a retrained lower layer must beat (pipeline.tracking).
+            metrics["baseline/upper_eval_objective"] = -float(rollout.values.mean())
         return metrics
+
+    def _rollout(self) -> RolloutBaseline[Any] | None:
+        bl = self.trainer.baseline
+        rollout = bl.rollout if isinstance(bl, WarmupBaseline) else bl
+        return rollout if isinstance(rollout, RolloutBaseline) else None
+
+    def baseline_upper(self) -> nn.Module:
+        """The upper policy the rollout baseline holds (the last one it accepted), or
+        the trained one when the baseline is not a rollout."""
+        rollout = self._rollout()
+        if rollout is None:
+            return self.upper
+        return cast(nn.Module, rollout.policy.upper)  # type: ignore[attr-defined]
 
     def set_lower(self, state: dict[str, torch.Tensor]) -> None:
         self.lower.load_state_dict(state)
@@ -284,9 +302,8 @@ class UpperLayer:
 
     def refresh_baseline(self) -> dict[str, float]:
         """Give the baseline's frozen policy the current lower model, and revalue."""
-        bl = self.trainer.baseline
-        rollout = bl.rollout if isinstance(bl, WarmupBaseline) else bl
-        if not isinstance(rollout, RolloutBaseline):
+        rollout = self._rollout()
+        if rollout is None:
             return {}
         rollout.policy.load_lower(self.lower.state_dict())  # type: ignore[attr-defined]
         rollout.revalue()

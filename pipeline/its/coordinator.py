@@ -418,9 +418,10 @@ class ITSController:
             self.on_step(step, metrics)
         print(progress_line(step, len(self.steps), metrics), flush=True)
 
-    def export_model(self, path: str) -> str:
-        """Both layers in the solver's checkpoint format (``dldrl solve --model``)."""
-        upper = _get(self.learners["upper"][0].weights.remote())
+    def export_model(self, path: str, upper_from: str = "model") -> str:
+        """Both layers in the solver's checkpoint format (``dldrl solve --model``);
+        ``upper_from="baseline"`` takes the rollout baseline's upper policy."""
+        upper = _get(self.learners["upper"][0].weights.remote(upper_from))
         lower = _get(self.learners["lower"][0].weights.remote())
         save_checkpoint(
             path,

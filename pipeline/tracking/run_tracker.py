@@ -2,10 +2,11 @@
 
 The coordinator reports each step here. Metrics go through
 :class:`pipeline.tracking.mlflow_run.MLflowCallbacks` (one batched call per step). When the
-upper baseline is replaced (a significantly better upper policy) and at the end,
-the model is exported from the learners and registered with the ``champion``
-alias; the end also logs the learning-curve figure (like the paper's Fig. 4) and a
-route figure (like Fig. 3) as artifacts.
+upper baseline is replaced (a significantly better upper policy), when a retrained
+lower layer makes the baseline's policy score better on its evaluation set
+(:func:`lower_improved`), and at the end, the model is exported from the learners
+and registered with the ``champion`` alias; the end also logs the learning-curve
+figure (like the paper's Fig. 4) and a route figure (like Fig. 3) as artifacts.
 """
 
 from __future__ import annotations
@@ -29,6 +30,28 @@ log = logging.getLogger(__name__)
 def model_name(config: ITSRunConfig) -> str:
     p = config.problem
     return config.pipeline.model_name or f"dldrl-u{p.n_uavs}-n{p.n_tasks}"
+
+
+def lower_improved(history: list[dict[str, Any]], metrics: dict[str, float]) -> bool:
+    """Whether a ``refresh_baseline`` step's objective (the accepted upper policy with
+    the retrained lower layer, on the baseline's evaluation set) beats every value
+    known on that set: the one the upper policy had when it was accepted and every
+    refresh since. ``history`` is the run's rows before this step. The evaluation
+    set changes only when the baseline accepts a policy, so the search stops there;
+    an acceptance recorded without its value (older records) leaves only the refreshes.
+    """
+    value = metrics.get("baseline/upper_eval_objective")
+    if value is None:
+        return False
+    known: list[float] = []
+    for row in reversed(history):
+        if row["kind"] == "refresh_baseline" and "baseline/upper_eval_objective" in row:
+            known.append(float(row["baseline/upper_eval_objective"]))
+        elif row["kind"] == "train_upper" and row.get("upper/baseline_updated", 0.0) >= 1.0:
+            if "baseline/upper_eval_objective" in row:
+                known.append(float(row["baseline/upper_eval_objective"]))
+            break
+    return not known or value > max(known)
 
 
 class RunTracker:
@@ -72,8 +95,19 @@ class RunTracker:
             and metrics.get("upper/baseline_updated", 0.0) >= 1.0
         ):
             self._register(step.index + 1, "baseline improvement")
+        elif (
+            self.config.pipeline.register
+            and self.config.pipeline.register_improvements
+            and step.kind == "refresh_baseline"
+            and self.ctl is not None
+            and lower_improved(self.ctl.progress.history[:-1], metrics)
+        ):
+            # The lower layer was retrained under the accepted upper policy, and the
+            # pair now scores better on the baseline's evaluation set: register that
+            # pair, so a run stopped later ships its newer lower layer too.
+            self._register(step.index + 1, "lower improvement", upper_from="baseline")
 
-    def _register(self, cursor: int, why: str) -> None:
+    def _register(self, cursor: int, why: str, upper_from: str = "model") -> None:
         import dataclasses
 
         from pipeline.tracking.registry import register_model
@@ -81,7 +115,7 @@ class RunTracker:
         ctl = self.ctl
         if ctl is None or not self.callbacks:
             return
-        ctl.export_model(self.model_path)
+        ctl.export_model(self.model_path, upper_from)
         p = self.config.problem
         upper_epochs = sum(r["kind"] == "train_upper" for r in ctl.progress.history)
         lower_epochs = sum(

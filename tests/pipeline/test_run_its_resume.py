@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -93,3 +95,40 @@ def test_input_mistakes_are_one_line_errors(tmp_path: Path, tracking_uri: str):
     assert rel.returncode == 2
     assert "must be an absolute path" in rel.stderr
     assert "Traceback" not in rel.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_stops_the_run_cleanly_keeping_its_steps(
+    tmp_path: Path, tracking_uri: str, sig: signal.Signals
+):
+    """Ctrl-C or a scheduler's SIGTERM: one message with the resume command, exit
+    130, no traceback or C++ stack, and the finished steps kept for ``--resume``."""
+    config = tmp_path / "long.toml"
+    config.write_text(MICRO.replace("epochs = 2\n", "epochs = 400\n"), encoding="utf-8")
+    store = tmp_path / "store"
+    progress = store / "runs" / "r1" / "progress.json"
+    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    cmd = [sys.executable, str(REPO / "pipeline" / "run_its.py"), "--address", "local",
+           "--config", str(config), "--run-id", "r1", "--store", str(store),
+           "--tracking-uri", tracking_uri]  # fmt: skip
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            if progress.exists() and json.loads(progress.read_text())["cursor"] >= 3:
+                break
+            time.sleep(0.5)
+        assert proc.poll() is None, "the run ended before it was signalled"
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err[-2000:]
+    assert "resume with: python pipeline/run_its.py --resume r1" in out
+    assert "Traceback" not in out + err
+    assert "SIGTERM received" not in out + err
+    record = json.loads(progress.read_text())
+    assert record["status"] == "running"
+    assert record["cursor"] >= 3
+    assert [r["step"] for r in record["history"]] == list(range(record["cursor"]))

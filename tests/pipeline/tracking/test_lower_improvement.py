@@ -1,0 +1,80 @@
+"""Registering a retrained lower layer under the accepted upper policy: when the
+pair beats what is known on the baseline's evaluation set (``lower_improved``), and
+the upper policy the export then takes (the rollout baseline's)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from models.configs import load_config
+from models.training.layers import UpperLayer, build_models
+from pipeline.config import ITSRunConfig
+from pipeline.tracking.run_tracker import lower_improved
+
+MICRO = Path(__file__).resolve().parents[2] / "data" / "its_micro.toml"
+KEY = "baseline/upper_eval_objective"
+
+
+def _accepted(value: float | None) -> dict[str, object]:
+    row: dict[str, object] = {"kind": "train_upper", "upper/baseline_updated": 1.0}
+    if value is not None:
+        row[KEY] = value
+    return row
+
+
+def _refresh(value: float) -> dict[str, object]:
+    return {"kind": "refresh_baseline", KEY: value}
+
+
+REJECTED = {"kind": "train_upper", "upper/baseline_updated": 0.0}
+LOWER = {"kind": "train_lower"}
+
+
+@pytest.mark.parametrize(
+    ("history", "value", "expected"),
+    [
+        # Accepted at 10.0 on the new set: a refresh must beat it, then every refresh since.
+        ([_accepted(10.0), LOWER], 10.5, True),
+        ([_accepted(10.0), LOWER], 9.5, False),
+        ([_accepted(10.0), LOWER], 10.0, False),  # equal is not better
+        ([_accepted(10.0), _refresh(10.5), REJECTED, LOWER], 10.4, False),
+        ([_accepted(10.0), _refresh(10.5), REJECTED, LOWER], 10.6, True),
+        # Values before the last acceptance were on another evaluation set.
+        ([_refresh(99.0), _accepted(10.0), LOWER], 10.5, True),
+        ([_accepted(12.0), _refresh(13.0), _accepted(10.0), LOWER], 10.5, True),
+        # A record from before acceptances carried their value: the refreshes only.
+        ([_accepted(None), LOWER], 1.0, True),
+        ([_accepted(None), _refresh(5.0), LOWER], 4.0, False),
+        # No acceptance yet (the initial policy): every refresh so far counts.
+        ([REJECTED, _refresh(3.0), LOWER], 3.5, True),
+        ([], 3.5, True),
+    ],
+)
+def test_lower_improved(history, value, expected) -> None:
+    assert lower_improved(history, {KEY: value}) is expected
+
+
+def test_a_refresh_without_a_rollout_baseline_never_registers() -> None:
+    assert lower_improved([_accepted(10.0)], {}) is False
+
+
+def test_the_baseline_upper_is_the_accepted_policy_not_the_trained_one() -> None:
+    cfg = load_config(MICRO, ITSRunConfig)
+    upper, lower = build_models(cfg)
+    layer = UpperLayer(cfg, upper, lower)
+    before = {k: v.clone() for k, v in layer.baseline_upper().state_dict().items()}
+    for k, v in upper.state_dict().items():
+        assert torch.equal(before[k], v)  # the baseline starts as a copy
+    metrics = layer.train_epoch(0)
+    trained = upper.state_dict()
+    held = layer.baseline_upper().state_dict()
+    if metrics["upper/baseline_updated"] >= 1.0:
+        assert all(torch.equal(held[k], trained[k]) for k in trained)
+        assert KEY in metrics  # the accepted policy's value on the new evaluation set
+    else:
+        assert all(torch.equal(held[k], before[k]) for k in before)
+        assert any(not torch.equal(held[k], trained[k]) for k in trained)
+        assert KEY not in metrics
