@@ -45,9 +45,21 @@ def default_device() -> str:
 
 
 def metadata(
-    progress: dict[str, Any], name: str, config_file: str, device: str, trained_by: str
+    progress: dict[str, Any],
+    name: str,
+    config_file: str,
+    device: str,
+    trained_by: str,
+    upper_from: str = "model",
 ) -> dict[str, Any]:
-    """The shipped model's metadata, computed from its run's progress record."""
+    """The shipped model's metadata, computed from its run's progress record.
+
+    ``upper_from="baseline"``: the model holds the rollout baseline's upper policy
+    (registered for a retrained lower layer), not the one in training. Its upper
+    policy is then the one of the last accepted upper epoch, and its objective is
+    the last refresh's on the baseline's evaluation set: no validation run scored
+    that pair.
+    """
     config = dict(progress["config"])
     for key in ("lower_init", "upper_init"):
         if config.get(key):
@@ -64,7 +76,7 @@ def metadata(
         else f"missions of N = {problem['n_tasks']}, fleets of {mission['fleet'][0]} to "
         f"{mission['fleet'][1]} UAVs"
     )
-    return {
+    meta = {
         "name": name,
         "checkpoint": f"{name}.pt",
         # A V-agnostic model allocates to any fleet (it trained on mission.fleet).
@@ -91,6 +103,23 @@ def metadata(
         "run_id": progress["run_id"],
         "config": config,
     }
+    if upper_from == "baseline":
+        accepted = [h["epoch"] for h in upper if h.get("upper/baseline_updated", 0.0) >= 1.0]
+        refreshes = [h for h in history if "baseline/upper_eval_objective" in h]
+        meta["upper_policy"] = (
+            f"the rollout baseline's, accepted at upper epoch {accepted[-1]}"
+            if accepted
+            else "the rollout baseline's: the starting upper policy"
+        )
+        meta["final_val_greedy_objective"] = None
+        meta["final_eval_objective"] = (
+            refreshes[-1]["baseline/upper_eval_objective"] if refreshes else None
+        )
+        meta["eval_set"] = (
+            f"{config['upper']['baseline']['eval_size']} instances of the rollout "
+            "baseline's evaluation set"
+        )
+    return meta
 
 
 def ship(
@@ -120,12 +149,14 @@ def ship(
     model = Path(run_model_path(root, run))
     if not model.is_file():
         raise InputError(f"--run {run}: finished but has no exported model at {model}")
+    upper_from = "model"
     if progress["status"] != "finished":
         # The exported model of a stopped run is its last registered version: ship
         # what that checkpoint holds, with its own history, not the record's.
         ckpt = load_checkpoint(model)
         progress = {**progress, **{k: ckpt[k] for k in ("history", "wall_s", "cursor")}}
-    meta = metadata(progress, name, config_file, device, trained_by)
+        upper_from = ckpt.get("upper_from", "model")
+    meta = metadata(progress, name, config_file, device, trained_by, upper_from)
     meta["steps_done"] = f"{progress['cursor']} of {progress['total_steps']}"
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(model, out / f"{name}.pt")
@@ -167,6 +198,12 @@ def run(args: argparse.Namespace) -> int:
     )  # fmt: skip
     print(
         f"shipped {args.name}: {meta['upper_epochs']} upper / {meta['lower_epochs']} lower "
-        f"epochs, {meta['wall_s']} s, val {meta['final_val_greedy_objective']} -> {args.out}"
+        f"epochs, {meta['wall_s']} s, val {meta['final_val_greedy_objective']}"
+        + (
+            f", baseline eval {meta['final_eval_objective']}"
+            if "final_eval_objective" in meta
+            else ""
+        )
+        + f" -> {args.out}"
     )
     return 0

@@ -431,6 +431,7 @@ class ITSController:
                 "wall_s": self.progress.wall_s,
                 "run_id": self.run_id,
                 "cursor": self.progress.cursor,
+                "upper_from": upper_from,
             },
         )
         return path

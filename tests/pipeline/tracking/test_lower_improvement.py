@@ -9,8 +9,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from models.configs import load_config
+from models.configs import load_config, to_dict
 from models.training.layers import UpperLayer, build_models
+from pipeline.cli.ship import metadata
 from pipeline.config import ITSRunConfig
 from pipeline.tracking.run_tracker import lower_improved
 
@@ -78,3 +79,28 @@ def test_the_baseline_upper_is_the_accepted_policy_not_the_trained_one() -> None
         assert all(torch.equal(held[k], before[k]) for k in before)
         assert any(not torch.equal(held[k], trained[k]) for k in trained)
         assert KEY not in metrics
+
+
+def _progress(history: list[dict[str, object]]) -> dict[str, object]:
+    cfg = load_config(MICRO, ITSRunConfig)
+    return {"config": to_dict(cfg), "history": history, "wall_s": 12.0, "run_id": "r"}
+
+
+def test_shipped_metadata_of_a_baseline_export_names_its_upper_policy() -> None:
+    rows = [
+        {"kind": "train_upper", "epoch": 1, "upper/baseline_updated": 1.0,
+         "upper/val_greedy_objective": 5.0, KEY: 6.0},
+        {"kind": "train_lower", "epoch": 1},
+        {"kind": "refresh_baseline", "epoch": 1, KEY: 6.5},
+        {"kind": "train_upper", "epoch": 2, "upper/baseline_updated": 0.0,
+         "upper/val_greedy_objective": 4.0},
+    ]  # fmt: skip
+    model = metadata(_progress(rows), "m", "micro.toml", "cpu", "test")
+    assert model["final_val_greedy_objective"] == 4.0  # the policy in training
+    assert "upper_policy" not in model
+    base = metadata(_progress(rows), "m", "micro.toml", "cpu", "test", upper_from="baseline")
+    assert base["upper_policy"] == "the rollout baseline's, accepted at upper epoch 1"
+    assert base["final_val_greedy_objective"] is None  # no validation scored this pair
+    assert base["final_eval_objective"] == 6.5
+    assert "rollout baseline's evaluation set" in base["eval_set"]
+    assert base["upper_epochs"] == model["upper_epochs"] == 2
