@@ -20,7 +20,7 @@ import argparse
 
 import torch
 
-from benchmarks.timed_training import AB_TASKS, AB_UAVS, train_upper_for
+from benchmarks.timed_training import AB_TASKS, train_upper_for
 from models.dldrl import DLDRLPolicy
 from models.training.baselines import RolloutBaseline
 from models.upper.dataset import UniformInstanceDataset
@@ -33,19 +33,20 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=20.0)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--model", default="checkpoints/dldrl-u4-n80.pt")
+    ap.add_argument("--tasks", type=int, default=AB_TASKS, help="N of the training instances")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     upper, lower, layout = load_dldrl_models(args.model)
     policy = DLDRLPolicy(upper, lower, layout, temperature=args.temperature)
     baseline: RolloutBaseline[object] = RolloutBaseline(
-        policy, lambda k: UniformInstanceDataset.generate(AB_TASKS, 1000, 10**6 + k), 0.05, 256
+        policy, lambda k: UniformInstanceDataset.generate(args.tasks, 1000, 10**6 + k), 0.05, 256
     )
     print(
         f"# upper training from {args.model}, temperature={args.temperature} "
-        f"U{AB_UAVS}-N{AB_TASKS} threads={args.threads}, rollout baseline",
+        f"U{upper.n_uavs}-N{args.tasks} threads={args.threads}, rollout baseline",
         flush=True,
     )
-    train_upper_for(policy, baseline, AB_TASKS, args.minutes, decodes_per_step=256)
+    train_upper_for(policy, baseline, args.tasks, args.minutes, decodes_per_step=256)
 
 
 if __name__ == "__main__":

@@ -70,10 +70,12 @@ def measure(name: str, batch_size: int, repeats: int) -> dict[str, object]:
         subs = subproblems_from_allocation(*args)
 
         def full() -> Tensor:
-            return -lower(subs, "greedy", shrink=False).cost[:, 0]
+            prize: Tensor = -lower(subs, "greedy", shrink=False).cost[:, 0]
+            return prize
 
         def shrink() -> Tensor:
-            return -lower(subs, "greedy").cost[:, 0]
+            prize: Tensor = -lower(subs, "greedy").cost[:, 0]
+            return prize
 
         def shipped() -> Tensor:
             return route_allocation(lower, *args).prize.reshape(-1)
