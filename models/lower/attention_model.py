@@ -177,8 +177,13 @@ class AttentionModel(nn.Module):
         length = torch.zeros(bs, dtype=state.length.dtype, device=emb.device)
         steps_logp: list[Tensor] = []
         actions: list[Tensor] = []
-        while not state.done():
-            if shrink and _worth_shrinking(state.finished):
+        while True:
+            done = int(state.finished.sum())  # one host sync per step, for both uses
+            if done == state.finished.shape[0]:
+                break
+            if shrink and done >= 8 and 4 * done >= state.finished.shape[0]:
+                # A quarter of the rows (and at least 8) finished: each drop copies
+                # the decoder's per-route tensors, so not at every step.
                 keep = (~state.finished).nonzero().squeeze(1)
                 gone = alive[state.finished]
                 prize[gone] = state.prize[state.finished]
@@ -228,13 +233,6 @@ class AttentionModel(nn.Module):
             actions=acts.view(b, samples, -1),
             length=length.view(b, samples),
         )
-
-
-def _worth_shrinking(finished: Tensor) -> bool:
-    """Drop finished routes once they are a quarter of the rows decoded (and at least
-    8): each drop copies the decoder's per-route tensors, so not at every step."""
-    done = int(finished.sum())
-    return done >= 8 and 4 * done >= finished.shape[0]
 
 
 def routes_from_actions(actions: Tensor, task_ids: Tensor) -> list[list[int]]:

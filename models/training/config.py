@@ -18,7 +18,7 @@ from models.lower.subproblems import LAYOUTS, Layout
 from models.precision import PRECISIONS
 from models.problem.missions import MissionSpec
 from models.training.reinforce import OptimConfig
-from models.upper.allocation_model import UpperModelConfig
+from models.upper.allocation_model import UpperModelConfig, check_temperature
 
 BaselineKind = Literal["rollout", "exponential", "shared"]
 
@@ -209,8 +209,7 @@ class LayerTrainConfig:
         for name in ("epoch_size", "batch_size", "val_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
-        if not (isinstance(self.temperature, (int, float)) and 0 < self.temperature < math.inf):
-            raise ValueError(f"temperature must be finite and > 0, got {self.temperature!r}")
+        check_temperature(self.temperature)
 
 
 def upper_train_default() -> LayerTrainConfig:

@@ -88,17 +88,13 @@ class RunTracker:
         if self.callbacks is None:
             return
         self.callbacks.on_step(step, metrics)
-        if (
-            self.config.pipeline.register
-            and self.config.pipeline.register_improvements
-            and step.kind == "train_upper"
-            and metrics.get("upper/baseline_updated", 0.0) >= 1.0
-        ):
+        pc = self.config.pipeline
+        if not (pc.register and pc.register_improvements):
+            return
+        if step.kind == "train_upper" and metrics.get("upper/baseline_updated", 0.0) >= 1.0:
             self._register(step.index + 1, "baseline improvement")
         elif (
-            self.config.pipeline.register
-            and self.config.pipeline.register_improvements
-            and step.kind == "refresh_baseline"
+            step.kind == "refresh_baseline"
             and self.ctl is not None
             and lower_improved(self.ctl.progress.history[:-1], metrics)
         ):
