@@ -20,11 +20,7 @@ import argparse
 
 import torch
 
-from benchmarks.timed_training import AB_TASKS, train_upper_for
-from models.dldrl import DLDRLPolicy
-from models.training.baselines import RolloutBaseline
-from models.upper.dataset import UniformInstanceDataset
-from pipeline.its.local import load_dldrl_models
+from benchmarks.timed_training import AB_TASKS, continue_shipped_upper
 
 
 def main() -> None:
@@ -36,17 +32,7 @@ def main() -> None:
     ap.add_argument("--tasks", type=int, default=AB_TASKS, help="N of the training instances")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    upper, lower, layout = load_dldrl_models(args.model)
-    policy = DLDRLPolicy(upper, lower, layout, temperature=args.temperature)
-    baseline: RolloutBaseline[object] = RolloutBaseline(
-        policy, lambda k: UniformInstanceDataset.generate(args.tasks, 1000, 10**6 + k), 0.05, 256
-    )
-    print(
-        f"# upper training from {args.model}, temperature={args.temperature} "
-        f"U{upper.n_uavs}-N{args.tasks} threads={args.threads}, rollout baseline",
-        flush=True,
-    )
-    train_upper_for(policy, baseline, args.tasks, args.minutes, decodes_per_step=256)
+    continue_shipped_upper(args.model, args.tasks, args.minutes, args.temperature, 0.0)
 
 
 if __name__ == "__main__":

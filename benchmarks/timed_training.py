@@ -12,7 +12,7 @@ import torch
 from models.dldrl import DLDRLPolicy
 from models.lower.attention_model import AttentionModel
 from models.lower.subproblems import Layout
-from models.training.baselines import Baseline, greedy_costs
+from models.training.baselines import Baseline, RolloutBaseline, greedy_costs
 from models.training.protocols import Dataset
 from models.training.reinforce import OptimConfig, ReinforceTrainer
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
@@ -57,9 +57,11 @@ def train_for(
         seen += len(data)
         epoch += 1
         greedy = -greedy_costs(trainer.policy, test, test_batch).mean()
+        entropy = "" if stats.entropy is None else f" entropy={stats.entropy:.3f}"
         print(
             f"{time.time() - t0:7.1f}s seen={seen} cost={stats.cost:.3f} "
-            f"p={stats.baseline_p_value} upd={stats.baseline_updated} greedy={greedy:.3f}",
+            f"p={stats.baseline_p_value} upd={stats.baseline_updated} greedy={greedy:.3f}"
+            f"{entropy}",
             flush=True,
         )
 
@@ -71,6 +73,7 @@ def train_upper_for(
     minutes: float,
     decodes_per_step: int = 128,
     precision: str = "fp32",
+    entropy_bonus: float = 0.0,
 ) -> None:
     """The upper-layer comparisons' run: Adam (1e-4, decay 0.995, clip 3), epochs of
     2048 decodes (2048 / K instances with K samples each) from seed 2000 + epoch in
@@ -83,6 +86,7 @@ def train_upper_for(
         seed=0,
         parameters=policy.trainable_parameters(),
         precision=precision,
+        entropy_bonus=entropy_bonus,
     )
     k = baseline.samples
     train_for(
@@ -92,4 +96,26 @@ def train_upper_for(
         minutes,
         UniformInstanceDataset.generate(n_tasks, 200, 1234),
         200,
+    )
+
+
+def continue_shipped_upper(
+    model: str, n_tasks: int, minutes: float, temperature: float, entropy_bonus: float
+) -> None:
+    """Continue the upper policy of the shipped ``model`` at N = ``n_tasks`` with the
+    paper's rollout baseline (1 000-instance challenge sets), routed by its lower
+    layer, frozen; the A/Bs of the training rollouts' temperature and entropy bonus."""
+    upper, lower, layout = load_dldrl_models(model)
+    policy = DLDRLPolicy(upper, lower, layout, temperature=temperature)
+    baseline: RolloutBaseline[object] = RolloutBaseline(
+        policy, lambda k: UniformInstanceDataset.generate(n_tasks, 1000, 10**6 + k), 0.05, 256
+    )
+    print(
+        f"# upper training from {model}, temperature={temperature} "
+        f"entropy_bonus={entropy_bonus} U{upper.n_uavs}-N{n_tasks} "
+        f"threads={torch.get_num_threads()}, rollout baseline",
+        flush=True,
+    )
+    train_upper_for(
+        policy, baseline, n_tasks, minutes, decodes_per_step=256, entropy_bonus=entropy_bonus
     )

@@ -160,11 +160,14 @@ def allocated_subsets(
 
 @dataclass(frozen=True)
 class DLDRLRollout:
-    """cost, log_likelihood: [B, S]; uav: [B, S, N] allocations."""
+    """cost, log_likelihood: [B, S]; uav: [B, S, N] allocations; entropy: [B, S]
+    summed over the allocation's steps, in the re-scoring pass only (see
+    :class:`~models.upper.allocation_model.Allocation`)."""
 
     cost: Tensor
     log_likelihood: Tensor
     uav: Tensor
+    entropy: Tensor | None = None
 
 
 class DLDRLPolicy(nn.Module):
@@ -232,6 +235,7 @@ class DLDRLPolicy(nn.Module):
             cost=-routing.reward.view(b, s).to(alloc.log_likelihood.dtype),
             log_likelihood=alloc.log_likelihood,
             uav=alloc.uav,
+            entropy=alloc.entropy,
         )
 
     def load_lower(self, state: dict[str, Any]) -> None:

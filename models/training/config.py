@@ -204,12 +204,18 @@ class LayerTrainConfig:
     #: and scored by is softmax(logits / temperature)); 1 is the paper. Only the
     #: upper layer takes another value.
     temperature: float = 1.0
+    #: Weight of the entropy bonus in the REINFORCE loss (loss minus this times the
+    #: mean entropy of the training rollouts, in nats summed over the N allocation
+    #: steps); 0, the paper, turns it off. Only the upper layer takes another value.
+    entropy_bonus: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("epoch_size", "batch_size", "val_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
         check_temperature(self.temperature)
+        if not (self.entropy_bonus >= 0 and math.isfinite(self.entropy_bonus)):
+            raise ValueError(f"entropy_bonus must be finite and >= 0, got {self.entropy_bonus}")
 
 
 def upper_train_default() -> LayerTrainConfig:
@@ -266,6 +272,11 @@ class TrainingSetup:
             raise ValueError(
                 f"lower.temperature must be 1 (only the upper layer samples at a "
                 f"temperature), got {self.lower.temperature}"
+            )
+        if self.lower.entropy_bonus != 0.0:
+            raise ValueError(
+                f"lower.entropy_bonus must be 0 (only the upper layer's rollouts report "
+                f"their entropy), got {self.lower.entropy_bonus}"
             )
         require_precision(self.precision, "precision")
         if self.layout not in LAYOUTS:

@@ -249,6 +249,7 @@ class UpperLayer:
             rank=rank,
             world=world,
             precision=config.precision,
+            entropy_bonus=config.upper.entropy_bonus,
         )
 
     def _eval_set(self, k: int) -> UpperData:

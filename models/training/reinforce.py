@@ -1,6 +1,8 @@
 """REINFORCE with a baseline (paper eq. 19), for either layer.
 
-loss = mean over instances and samples of (cost - baseline) * log p(solution).
+loss = mean over instances and samples of (cost - baseline) * log p(solution),
+minus ``entropy_bonus`` times the mean entropy of the sampled solutions' steps when
+that bonus is on (not in the paper; off by default).
 
 The trainer owns the optimiser (Adam with a per-epoch exponential learning-rate
 decay and gradient-norm clipping), the baseline and every random generator it uses,
@@ -57,6 +59,9 @@ class EpochStats:
     baseline_updated: bool
     baseline_p_value: float | None
     candidate_cost: float | None
+    #: Mean entropy (nats) of a training rollout, summed over its steps; None when
+    #: the policy's rollouts do not report it (the lower layer).
+    entropy: float | None = None
 
     def metrics(self, prefix: str) -> dict[str, float]:
         """Namespaced scalar metrics, e.g. ``lower/objective``, ``lower/baseline_p_value``.
@@ -75,6 +80,8 @@ class EpochStats:
             m[f"{prefix}/baseline_p_value"] = self.baseline_p_value
         if self.candidate_cost is not None:
             m[f"{prefix}/candidate_eval_objective"] = -self.candidate_cost
+        if self.entropy is not None:
+            m[f"{prefix}/entropy"] = self.entropy
         return m
 
 
@@ -93,6 +100,7 @@ class ReinforceTrainer(Generic[BatchT]):
         rank: int = 0,
         world: int = 1,
         precision: str = "fp32",
+        entropy_bonus: float = 0.0,
     ) -> None:
         """``parameters`` defaults to all of the policy's; the upper layer passes only
         its own so that the frozen lower model is not in the optimiser.
@@ -106,9 +114,17 @@ class ReinforceTrainer(Generic[BatchT]):
         is the autocast of every forward pass the trainer runs: the training
         rollouts and the baseline's rollouts. The loss, its backward and the
         optimiser step are always fp32.
+
+        ``entropy_bonus`` (>= 0) subtracts that multiple of the rollouts' mean
+        entropy from the loss, which keeps a policy from turning deterministic
+        before the baseline's advantages stop carrying a signal; it needs rollouts
+        that report their entropy (the upper layer's).
         """
         if not 0 <= rank < world:
             raise ValueError(f"rank {rank} must be in 0..{world - 1}")
+        if not (entropy_bonus >= 0 and math.isfinite(entropy_bonus)):
+            raise ValueError(f"entropy_bonus must be finite and >= 0, got {entropy_bonus}")
+        self.entropy_bonus = entropy_bonus
         self.policy = policy
         self.forward: Any = policy if forward is None else forward
         self.rank, self.world = rank, world
@@ -158,8 +174,9 @@ class ReinforceTrainer(Generic[BatchT]):
         start_t = time.perf_counter()
         self.policy.train()
         lr = self.optimizer.param_groups[0]["lr"]
-        sum_cost = sum_loss = sum_norm = 0.0
+        sum_cost = sum_loss = sum_norm = sum_entropy = 0.0
         n_rows = n_batches = 0
+        has_entropy = True
         for dataset in chunks:
             with autocast(self.precision, self._device):
                 precomputed = self.baseline.prepare_epoch(dataset, batch_size)
@@ -168,7 +185,11 @@ class ReinforceTrainer(Generic[BatchT]):
             chunk_batches = math.ceil(len(order) / batch_size)
             for k in range(chunk_batches):
                 idx = order[k * batch_size : (k + 1) * batch_size]
-                c, loss, norm = self._step(dataset, idx, precomputed)
+                c, loss, norm, entropy = self._step(dataset, idx, precomputed)
+                if entropy is None:
+                    has_entropy = False
+                else:
+                    sum_entropy += entropy * len(idx)
                 sum_cost += c * len(idx)
                 sum_loss += loss * len(idx)
                 sum_norm += norm
@@ -191,14 +212,18 @@ class ReinforceTrainer(Generic[BatchT]):
             baseline_updated=report.updated,
             baseline_p_value=report.p_value,
             candidate_cost=report.candidate_cost,
+            entropy=sum_entropy / max(n_rows, 1) if has_entropy and n_batches else None,
         )
         self.epoch += 1
         return stats
 
     def _step(
         self, dataset: Dataset[BatchT], idx: np.ndarray, precomputed: torch.Tensor | None
-    ) -> tuple[float, float, float]:
+    ) -> tuple[float, float, float, float | None]:
         """One gradient step on ``idx``; under data parallelism, on this rank's share.
+
+        Returns the batch's mean cost, its loss, the gradient norm before clipping and
+        the rollouts' mean entropy (None when they do not report it).
 
         Every rank draws the same shuffled order (same seed) and takes every
         ``world``-th row of each batch; the wrapped ``forward`` module (torch's
@@ -214,11 +239,20 @@ class ReinforceTrainer(Generic[BatchT]):
             cost, None if precomputed is None else precomputed[torch.from_numpy(idx)]
         )
         loss = ((cost - bl).detach() * ll).mean()
+        entropy: torch.Tensor | None = getattr(rollout, "entropy", None)
+        if self.entropy_bonus > 0:
+            if entropy is None:
+                raise ValueError(
+                    "entropy_bonus needs rollouts that report their entropy; "
+                    f"{type(rollout).__name__} does not (only the upper layer's do)"
+                )
+            loss = loss - self.entropy_bonus * entropy.float().mean()
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         norm = nn.utils.clip_grad_norm_(self.parameters, self.optim_config.max_grad_norm)
         self.optimizer.step()
-        return float(cost.mean()), float(loss.detach()), float(norm)
+        mean_entropy = None if entropy is None else float(entropy.detach().float().mean())
+        return float(cost.mean()), float(loss.detach()), float(norm), mean_entropy
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume: weights, optimiser, baseline, RNGs, epoch."""

@@ -63,10 +63,14 @@ class Allocation:
 
     uav: [B, S, N] int64, the UAV (0..V-1) of every task.
     log_likelihood: [B, S], sum over the N steps of log p(action).
+    entropy: [B, S], sum over the N steps of the entropy (nats) of the step's
+    distribution over UAVs, along the allocation; set only by the re-scoring pass
+    (autograd on), where it carries gradients for an entropy bonus; else None.
     """
 
     uav: Tensor
     log_likelihood: Tensor
+    entropy: Tensor | None = None
 
 
 class AllocationPolicy(nn.Module):
@@ -161,9 +165,13 @@ class AllocationPolicy(nn.Module):
         return torch.stack(chosen, dim=1), torch.stack(logp_chosen, dim=1)
 
     def score(self, tasks: Tensor, uav: Tensor, temperature: float = 1.0) -> Tensor:
-        """Log p of every step of a given allocation, all steps at once.
+        """Log p of every step of a given allocation, all steps at once ([BS, N])."""
+        return chosen_log_probs(self.step_log_probs(tasks, uav, temperature), uav)
 
-        tasks: [BS, N, d]; uav: [BS, N]. Returns [BS, N]. The context of step t is,
+    def step_log_probs(self, tasks: Tensor, uav: Tensor, temperature: float = 1.0) -> Tensor:
+        """Log p over the V UAVs at every step of a given allocation, all steps at once.
+
+        tasks: [BS, N, d]; uav: [BS, N]. Returns [BS, N, V]. The context of step t is,
         channel by channel, the max over the tasks j < t of each UAV. Which task
         holds each max does not depend on the weights being trained, so it is found
         without autograd (:func:`context_sources`) and the contexts are a gather of
@@ -177,8 +185,7 @@ class AllocationPolicy(nn.Module):
             source = context_sources(tasks.detach(), uav, v)  # [BS, N*V, d] in 0..N
         padded = torch.cat([tasks, tasks.new_zeros(bs, 1, d)], dim=1)  # row N: no task
         context = padded.gather(1, source).view(bs, n, v * d)
-        logp = self._contexts_to_logp(context, self._task_term(tasks), temperature)
-        return logp.gather(2, uav[..., None]).squeeze(2)
+        return self._contexts_to_logp(context, self._task_term(tasks), temperature)
 
     def forward(
         self,
@@ -229,8 +236,35 @@ class AllocationPolicy(nn.Module):
                 tasks.detach().float(), decode, generator, temperature
             )
         if torch.is_grad_enabled() and n > 0:
-            logp = self.score(tasks, uav, temperature)
+            return rescored(self.step_log_probs(tasks, uav, temperature), uav, b, samples)
         return Allocation(uav=uav.view(b, samples, n), log_likelihood=logp.sum(1).view(b, samples))
+
+
+def chosen_log_probs(step_logp: Tensor, uav: Tensor) -> Tensor:
+    """[BS, N]: the log p of each step's chosen UAV, from ``step_logp`` [BS, N, V]."""
+    return step_logp.gather(2, uav[..., None]).squeeze(2)
+
+
+def step_entropy(step_logp: Tensor) -> Tensor:
+    """The entropy (nats) of each distribution in ``step_logp`` [..., V].
+
+    A UAV whose log p is -inf (an absent one of a padded fleet) adds nothing, and
+    without a NaN gradient: its log p is replaced by 0 before the product, and its
+    p, exp(-inf) = 0, has a zero gradient.
+    """
+    finite = step_logp.masked_fill(~torch.isfinite(step_logp), 0.0)
+    return -(step_logp.exp() * finite).sum(-1)
+
+
+def rescored(step_logp: Tensor, uav: Tensor, b: int, samples: int) -> Allocation:
+    """The :class:`Allocation` of a re-scoring pass: BS = b * samples rows of ``uav``
+    [BS, N] with their per-step log p [BS, N, V] (gradients flow through both sums)."""
+    n = uav.shape[1]
+    return Allocation(
+        uav=uav.view(b, samples, n),
+        log_likelihood=chosen_log_probs(step_logp, uav).sum(1).view(b, samples),
+        entropy=step_entropy(step_logp).sum(1).view(b, samples),
+    )
 
 
 def check_temperature(temperature: float) -> None:

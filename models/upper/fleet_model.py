@@ -35,7 +35,9 @@ from models.upper.allocation_model import (
     UpperModelConfig,
     check_temperature,
     choose,
+    chosen_log_probs,
     context_sources,
+    rescored,
     tempered,
 )
 
@@ -131,8 +133,15 @@ class FleetAllocationPolicy(nn.Module):
         return torch.stack(chosen, dim=1), torch.stack(logp_chosen, dim=1)
 
     def score(self, tasks: Tensor, uav: Tensor, ranges: Tensor, temperature: float = 1.0) -> Tensor:
-        """Log p of every step of a given allocation, all steps at once ([BS, N]);
-        the contexts are gathered as in :meth:`AllocationPolicy.score`."""
+        """Log p of every step of a given allocation, all steps at once ([BS, N])."""
+        return chosen_log_probs(self.step_log_probs(tasks, uav, ranges, temperature), uav)
+
+    def step_log_probs(
+        self, tasks: Tensor, uav: Tensor, ranges: Tensor, temperature: float = 1.0
+    ) -> Tensor:
+        """Log p over the V UAVs at every step of a given allocation ([BS, N, V], -inf
+        at absent UAVs); the contexts are gathered as in
+        :meth:`AllocationPolicy.step_log_probs`."""
         bs, n, d = tasks.shape
         v = int(ranges.shape[1])
         with torch.no_grad():
@@ -140,8 +149,7 @@ class FleetAllocationPolicy(nn.Module):
         padded = torch.cat([tasks, tasks.new_zeros(bs, 1, d)], dim=1)
         context = padded.gather(1, source).view(bs, n, v, d)
         per_step = ranges[:, None, :].expand(bs, n, v)
-        logp = self._logp(context, per_step, self.project_task(tasks), temperature)
-        return logp.gather(2, uav[..., None]).squeeze(2)
+        return self._logp(context, per_step, self.project_task(tasks), temperature)
 
     def allocate(
         self,
@@ -176,7 +184,7 @@ class FleetAllocationPolicy(nn.Module):
                 tasks.detach().float(), ranges, decode, generator, temperature
             )
         if torch.is_grad_enabled() and n > 0:
-            logp = self.score(tasks, uav, ranges, temperature)
+            return rescored(self.step_log_probs(tasks, uav, ranges, temperature), uav, b, samples)
         return Allocation(uav=uav.view(b, samples, n), log_likelihood=logp.sum(1).view(b, samples))
 
 
