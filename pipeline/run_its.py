@@ -25,6 +25,7 @@ import signal
 import socket
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Sequence
 from datetime import UTC, datetime
@@ -213,6 +214,31 @@ def _stop_on_signal(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
+#: How long a stopped run's Ray shutdown may take before the driver leaves anyway.
+SHUTDOWN_GRACE_S = 60.0
+
+
+def _leave_now(*_: object) -> None:
+    os._exit(130)
+
+
+def shutdown_within(seconds: float) -> None:
+    """Shut Ray down after a stop; if that stalls (a worker busy mid-step on a loaded
+    machine), exit anyway after ``seconds``, because a stop must never hang. A second
+    Ctrl-C or SIGTERM during the shutdown exits at once."""
+    import ray
+
+    signal.signal(signal.SIGINT, _leave_now)
+    signal.signal(signal.SIGTERM, _leave_now)
+    timer = threading.Timer(seconds, _leave_now)
+    timer.daemon = True
+    timer.start()
+    try:
+        ray.shutdown()
+    finally:
+        timer.cancel()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     try:
@@ -256,6 +282,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"resume with: python pipeline/run_its.py --resume {run_id}",
             flush=True,
         )
+        sys.stderr.flush()
+        shutdown_within(SHUTDOWN_GRACE_S)
         return 130
     try:
         summary = ray.get(ref, timeout=60)

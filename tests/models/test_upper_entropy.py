@@ -127,7 +127,7 @@ def _mean_entropy(policy: DLDRLPolicy, data: UniformInstanceDataset) -> float:
     batch = data.batch(torch.arange(len(data)).numpy())
     rollout = policy(batch, "sample", 4, torch.Generator().manual_seed(0))
     assert rollout.entropy is not None
-    return float(rollout.entropy.mean())
+    return float(rollout.entropy.detach().mean())
 
 
 def test_a_large_bonus_raises_the_entropy_and_the_epoch_reports_it() -> None:
