@@ -266,6 +266,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     # SIGTERM (a scheduler's stop) ends the run like Ctrl-C. This also replaces the
     # handler Ray installs, which dumps a C++ stack trace at the user.
     signal.signal(signal.SIGTERM, _stop_on_signal)
+    # SIGINT too, explicitly: a shell starts background jobs with SIGINT ignored, and
+    # Python then installs no KeyboardInterrupt handler, so `kill -INT` did nothing.
+    signal.signal(signal.SIGINT, _stop_on_signal)
     t0 = time.perf_counter()
     try:
         while True:
