@@ -20,16 +20,13 @@ import argparse
 
 import torch
 
-from benchmarks.timed_training import AB_TASKS, continue_shipped_upper
+from benchmarks.timed_training import add_continue_arguments, continue_shipped_upper
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--temperature", type=float, required=True)
-    ap.add_argument("--minutes", type=float, default=20.0)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--model", default="checkpoints/dldrl-u4-n80.pt")
-    ap.add_argument("--tasks", type=int, default=AB_TASKS, help="N of the training instances")
+    add_continue_arguments(ap)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     continue_shipped_upper(args.model, args.tasks, args.minutes, args.temperature, 0.0)

@@ -99,6 +99,14 @@ def train_upper_for(
     )
 
 
+def add_continue_arguments(ap: argparse.ArgumentParser) -> None:
+    """The options of the A/Bs that continue a shipped upper policy."""
+    ap.add_argument("--minutes", type=float, default=20.0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--model", default="checkpoints/dldrl-u4-n80.pt")
+    ap.add_argument("--tasks", type=int, default=AB_TASKS, help="N of the training instances")
+
+
 def continue_shipped_upper(
     model: str, n_tasks: int, minutes: float, temperature: float, entropy_bonus: float
 ) -> None:
