@@ -30,6 +30,7 @@ module leaves them at their defaults.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 from classical.common import (
     candidate_tasks,
@@ -60,7 +61,7 @@ def solve_ortools(
         RuntimeError: if OR-Tools finds no solution (it always should: the
             all-home solution is feasible).
     """
-    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+    from ortools.constraint_solver import pywrapcp
 
     if gls and time_limit is None:
         raise ValueError("guided local search needs a time limit")
@@ -84,16 +85,7 @@ def solve_ortools(
     for j, penalty in enumerate(penalties.tolist()):
         routing.AddDisjunction([manager.NodeToIndex(j + 1)], int(penalty))
 
-    params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    params.local_search_metaheuristic = (
-        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
-        if gls
-        else routing_enums_pb2.LocalSearchMetaheuristic.GREEDY_DESCENT
-    )
-    if time_limit is not None:
-        params.time_limit.FromMilliseconds(max(1, round(time_limit * 1000)))
-    assignment = routing.SolveWithParameters(params)
+    assignment = _search(routing, gls, time_limit, t0)
     if assignment is None:
         raise RuntimeError(
             f"{method}: instance {instance.name!r}: OR-Tools found no solution "
@@ -109,3 +101,45 @@ def solve_ortools(
         routes.append(route)
     routes = float_feasible(instance, routes, method)
     return make_solution(instance, routes, method, time.perf_counter() - t0)
+
+
+def _parameters(strategy: str, time_limit: float | None = None, first_only: bool = False) -> Any:
+    """Search parameters: ``strategy`` is ``"gls"`` or ``"descent"``."""
+    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    params.local_search_metaheuristic = (
+        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+        if strategy == "gls"
+        else routing_enums_pb2.LocalSearchMetaheuristic.GREEDY_DESCENT
+    )
+    if first_only:
+        params.solution_limit = 1
+    if time_limit is not None:
+        params.time_limit.FromMilliseconds(max(1, round(time_limit * 1000)))
+    return params
+
+
+def _search(routing: Any, gls: bool, time_limit: float | None, t0: float) -> Any:
+    """Run the search; ``None`` only if OR-Tools found no solution at all.
+
+    Without a time limit this is one plain solve. With one, the first solution is
+    built first, with no limit, and the search then improves it for what is left of
+    the limit. A single time-limited solve on a loaded machine could hit the limit
+    inside the first-solution heuristic and return nothing, or the all-home
+    solution; a user asking for "GLS for 0.1 s" expects at least the heuristic's
+    routes. So the time limit bounds the improvement, and a first solution that
+    takes longer than the limit is returned as it is.
+    """
+    strategy = "gls" if gls else "descent"
+    if time_limit is None:
+        return routing.SolveWithParameters(_parameters(strategy))
+    first = routing.SolveWithParameters(_parameters(strategy, first_only=True))
+    if first is None:
+        return None
+    left = time_limit - (time.perf_counter() - t0)
+    if left <= 0:
+        return first
+    improved = routing.SolveFromAssignmentWithParameters(first, _parameters(strategy, left))
+    return first if improved is None else improved

@@ -11,6 +11,7 @@ from classical.common import DIST_SCALE, candidate_tasks, integer_prizes, scaled
 from classical.ortools_solver import solve_ortools
 from models.errors import InputError
 from models.problem.checker import check_solution, route_length
+from models.problem.generate import generate_instances
 from models.problem.instance import Instance
 
 
@@ -63,6 +64,17 @@ def test_tight_random_instances_pass_the_checker(seed):
     for sol in (solve_ortools(inst), solve_ortools(inst, gls=True, time_limit=0.1)):
         assert check_solution(inst, sol).feasible
         assert sol.objective > 0
+
+
+@pytest.mark.parametrize("gls", [False, True])
+def test_a_limit_shorter_than_the_first_solution_still_returns_its_routes(gls):
+    # 1 ms is less than PATH_CHEAPEST_ARC needs at N = 500 even on a fast machine:
+    # a single time-limited solve returned nothing here (the CI failure of a 0.1 s
+    # limit on a loaded machine). The limit bounds the improvement, not the heuristic.
+    inst = generate_instances(500, 4, 1, seed=3)[0]
+    sol = solve_ortools(inst, gls=gls, time_limit=0.001)
+    assert check_solution(inst, sol).feasible
+    assert sol.objective > 0.5 * solve_ortools(inst).objective
 
 
 def test_gls_is_named_and_needs_a_time_limit():
