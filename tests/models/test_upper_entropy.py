@@ -7,12 +7,12 @@ of the entropy of the step's distribution over UAVs; the trainer subtracts
 from __future__ import annotations
 
 import math
-from pathlib import Path
+from collections.abc import Callable
 
 import pytest
 import torch
 
-from models.configs import ConfigError, load_config
+from models.configs import ConfigError
 from models.dldrl import DLDRLPolicy
 from models.lower.attention_model import AttentionModel, LowerModelConfig
 from models.lower.dataset import UniformOPDataset
@@ -177,21 +177,14 @@ def test_no_bonus_no_entropy_metric_for_the_lower_layer() -> None:
     assert "lower/entropy" not in stats.metrics("lower")
 
 
-def _config(tmp_path: Path, text: str) -> ITSRunConfig:
-    path = tmp_path / "its.toml"
-    path.write_text(
-        "[problem]\nn_tasks = 12\nn_uavs = 3\n[upper_model]\nn_uavs = 3\n" + text,
-        encoding="utf-8",
-    )
-    return load_config(path, ITSRunConfig)
-
-
-def test_the_config_sets_the_upper_layers_entropy_bonus(tmp_path: Path) -> None:
-    cfg = _config(tmp_path, "[upper]\nentropy_bonus = 0.05\n")
+def test_the_config_sets_the_upper_layers_entropy_bonus(
+    its_config: Callable[[str], ITSRunConfig],
+) -> None:
+    cfg = its_config("[upper]\nentropy_bonus = 0.05\n")
     assert cfg.upper.entropy_bonus == 0.05
     upper, lower = build_models(cfg)
     assert UpperLayer(cfg, upper, lower).trainer.entropy_bonus == 0.05
-    assert _config(tmp_path, "").upper.entropy_bonus == 0.0  # the paper's
+    assert its_config("").upper.entropy_bonus == 0.0  # the paper's
 
 
 @pytest.mark.parametrize(
@@ -202,6 +195,8 @@ def test_the_config_sets_the_upper_layers_entropy_bonus(tmp_path: Path) -> None:
         ("[lower]\nentropy_bonus = 0.1\n", "lower.entropy_bonus"),
     ],
 )
-def test_bad_entropy_bonuses_are_refused_by_name(tmp_path: Path, text: str, where: str) -> None:
+def test_bad_entropy_bonuses_are_refused_by_name(
+    its_config: Callable[[str], ITSRunConfig], text: str, where: str
+) -> None:
     with pytest.raises(ConfigError, match=where):
-        _config(tmp_path, text)
+        its_config(text)

@@ -5,12 +5,12 @@ from it and the one-pass re-scoring scores it; greedy decodes do not change."""
 
 from __future__ import annotations
 
-from pathlib import Path
+from collections.abc import Callable
 
 import pytest
 import torch
 
-from models.configs import ConfigError, load_config
+from models.configs import ConfigError
 from models.dldrl import DLDRLPolicy, uniform_instance_batch
 from models.lower.attention_model import AttentionModel, LowerModelConfig
 from models.training.layers import UpperLayer, build_models
@@ -98,21 +98,14 @@ def test_a_temperature_must_be_finite_and_positive(bad) -> None:
         DLDRLPolicy(model, AttentionModel(LOWER), temperature=bad)
 
 
-def _config(tmp_path: Path, text: str) -> ITSRunConfig:
-    path = tmp_path / "its.toml"
-    path.write_text(
-        "[problem]\nn_tasks = 12\nn_uavs = 3\n[upper_model]\nn_uavs = 3\n" + text,
-        encoding="utf-8",
-    )
-    return load_config(path, ITSRunConfig)
-
-
-def test_the_config_sets_the_upper_layers_temperature(tmp_path: Path) -> None:
-    cfg = _config(tmp_path, "[upper]\ntemperature = 0.7\n")
+def test_the_config_sets_the_upper_layers_temperature(
+    its_config: Callable[[str], ITSRunConfig],
+) -> None:
+    cfg = its_config("[upper]\ntemperature = 0.7\n")
     assert cfg.upper.temperature == 0.7
     upper, lower = build_models(cfg)
     assert UpperLayer(cfg, upper, lower).policy.temperature == 0.7
-    assert _config(tmp_path, "").upper.temperature == 1.0  # the paper's
+    assert its_config("").upper.temperature == 1.0  # the paper's
 
 
 @pytest.mark.parametrize(
@@ -123,6 +116,8 @@ def test_the_config_sets_the_upper_layers_temperature(tmp_path: Path) -> None:
         ("[lower]\ntemperature = 0.5\n", "lower.temperature"),
     ],
 )
-def test_bad_temperatures_are_refused_by_name(tmp_path: Path, text: str, where: str) -> None:
+def test_bad_temperatures_are_refused_by_name(
+    its_config: Callable[[str], ITSRunConfig], text: str, where: str
+) -> None:
     with pytest.raises(ConfigError, match=where):
-        _config(tmp_path, text)
+        its_config(text)
