@@ -67,6 +67,7 @@ def register_one(
     from mlflow import MlflowClient
 
     from pipeline.its.local import load_dldrl_models
+    from pipeline.tracking.mlflow_run import experiment_id
     from pipeline.tracking.registry import register_model
 
     upper, _, _ = load_dldrl_models(path)  # refuse anything that is not a DL-DRL model
@@ -75,8 +76,7 @@ def register_one(
     current = _aliased_version(client, name, alias)
     if current is not None and current.tags.get("sha256") == digest:
         return str(current.version), False
-    exp = client.get_experiment_by_name("dldrl-shipped")
-    exp_id = exp.experiment_id if exp else client.create_experiment("dldrl-shipped")
+    exp_id = experiment_id(client, "dldrl-shipped", tracking_uri)
     run = client.create_run(exp_id, run_name=f"register-{name}")
     version = register_model(
         tracking_uri,

@@ -239,18 +239,10 @@ def log_mlflow(
     from mlflow import MlflowClient
     from mlflow.entities import Metric, Param
 
-    from pipeline.tracking.mlflow_run import check_tracking_uri
+    from pipeline.tracking.mlflow_run import check_tracking_uri, experiment_id
 
     client = MlflowClient(tracking_uri=check_tracking_uri(tracking_uri))
-    found = client.get_experiment_by_name(EXPERIMENT)
-    if found is not None:
-        exp_id = found.experiment_id
-    else:
-        # Next to the database, not MLflow's default ./mlruns under the working directory.
-        db = Path(tracking_uri.removeprefix("sqlite:///"))
-        exp_id = client.create_experiment(
-            EXPERIMENT, artifact_location=(db.parent / "mlartifacts").as_uri()
-        )
+    exp_id = experiment_id(client, EXPERIMENT, tracking_uri)
     run_id: str = client.create_run(exp_id, run_name=grid.name).info.run_id
     items = [Param(k, str(v)[:6000]) for k, v in sorted(params.items())]
     for i in range(0, len(items), _PARAMS_PER_BATCH):

@@ -51,6 +51,26 @@ def check_tracking_uri(uri: str) -> str:
     return uri
 
 
+def experiment_id(client: Any, name: str, tracking_uri: str) -> str:
+    """The id of experiment ``name``, created with its artifacts next to the database.
+
+    MLflow's default artifact location is ``./mlruns`` under the *current working
+    directory*: a run started from a clone would write its models into the clone, and
+    a ``ray job submit`` run into Ray's temporary copy of the working directory, which
+    is deleted with the job, so the registered model could no longer be pulled.
+    """
+    found = client.get_experiment_by_name(name)
+    if found is not None:
+        return str(found.experiment_id)
+    db = Path(check_tracking_uri(tracking_uri).removeprefix("sqlite:///"))
+    return str(client.create_experiment(name, artifact_location=artifact_root(db)))
+
+
+def artifact_root(db: Path) -> str:
+    """Where the experiments of the sqlite store ``db`` keep their artifacts."""
+    return (db.parent / "mlartifacts").as_uri()
+
+
 class MLflowCallbacks:
     """Log ITS steps to one MLflow run (created, or continued by ``run_id``)."""
 
@@ -69,8 +89,7 @@ class MLflowCallbacks:
             self.run_id = self.client.get_run(run_id).info.run_id
             self.client.update_run(self.run_id, status="RUNNING")
         else:
-            found = self.client.get_experiment_by_name(experiment)
-            exp_id = found.experiment_id if found else self.client.create_experiment(experiment)
+            exp_id = experiment_id(self.client, experiment, tracking_uri)
             self.run_id = self.client.create_run(exp_id, run_name=run_name).info.run_id
             if params:
                 self.log_params(params)

@@ -98,3 +98,30 @@ def test_the_model_list_shows_the_version_to_use_not_every_version(
     text = describe_models(tracking_uri)
     assert text.count("dldrl-many") == 1
     assert "models:/dldrl-many/3 (@champion)" in text
+
+
+def test_models_and_runs_keep_their_artifacts_next_to_the_database(
+    tracking_uri: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # MLflow's default would be ./mlruns under whatever directory the command ran in.
+    from mlflow import MlflowClient
+
+    from pipeline.cli.register import register_one
+    from pipeline.tracking.mlflow_run import MLflowCallbacks
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    checkpoint = SHIPPED / "dldrl-u4-n80.pt"
+    version, registered = register_one(checkpoint, "u4", "champion", tracking_uri, {})
+    assert (version, registered) == ("1", True)
+    run = MLflowCallbacks(tracking_uri, "its-test", "where")
+    run.finish()
+    assert list(elsewhere.iterdir()) == []
+    root = (tmp_path / "mlartifacts").as_uri()
+    client = MlflowClient(tracking_uri=tracking_uri)
+    for name in ("dldrl-shipped", "its-test"):
+        experiment = client.get_experiment_by_name(name)
+        assert experiment is not None
+        assert experiment.artifact_location == root
+    assert any(p.is_file() for p in (tmp_path / "mlartifacts").rglob("*"))
