@@ -103,15 +103,15 @@ def solve_ortools(
     return make_solution(instance, routes, method, time.perf_counter() - t0)
 
 
-def _parameters(strategy: str, time_limit: float | None = None, first_only: bool = False) -> Any:
-    """Search parameters: ``strategy`` is ``"gls"`` or ``"descent"``."""
+def _parameters(gls: bool, time_limit: float | None = None, first_only: bool = False) -> Any:
+    """Search parameters: guided local search or plain descent."""
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
     params = pywrapcp.DefaultRoutingSearchParameters()
     params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
     params.local_search_metaheuristic = (
         routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
-        if strategy == "gls"
+        if gls
         else routing_enums_pb2.LocalSearchMetaheuristic.GREEDY_DESCENT
     )
     if first_only:
@@ -132,14 +132,13 @@ def _search(routing: Any, gls: bool, time_limit: float | None, t0: float) -> Any
     routes. So the time limit bounds the improvement, and a first solution that
     takes longer than the limit is returned as it is.
     """
-    strategy = "gls" if gls else "descent"
     if time_limit is None:
-        return routing.SolveWithParameters(_parameters(strategy))
-    first = routing.SolveWithParameters(_parameters(strategy, first_only=True))
+        return routing.SolveWithParameters(_parameters(gls))
+    first = routing.SolveWithParameters(_parameters(gls, first_only=True))
     if first is None:
         return None
     left = time_limit - (time.perf_counter() - t0)
     if left <= 0:
         return first
-    improved = routing.SolveFromAssignmentWithParameters(first, _parameters(strategy, left))
+    improved = routing.SolveFromAssignmentWithParameters(first, _parameters(gls, left))
     return first if improved is None else improved

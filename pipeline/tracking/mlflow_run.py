@@ -63,12 +63,8 @@ def experiment_id(client: Any, name: str, tracking_uri: str) -> str:
     if found is not None:
         return str(found.experiment_id)
     db = Path(check_tracking_uri(tracking_uri).removeprefix("sqlite:///"))
-    return str(client.create_experiment(name, artifact_location=artifact_root(db)))
-
-
-def artifact_root(db: Path) -> str:
-    """Where the experiments of the sqlite store ``db`` keep their artifacts."""
-    return (db.parent / "mlartifacts").as_uri()
+    root = (db.parent / "mlartifacts").as_uri()
+    return str(client.create_experiment(name, artifact_location=root))
 
 
 class MLflowCallbacks:
