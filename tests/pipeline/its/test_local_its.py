@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -197,6 +198,20 @@ def test_upper_init_must_be_a_dldrl_checkpoint(tmp_path):
 def test_every_shipped_its_config_loads(path):
     cfg = load_config(path, ITSRunConfig)
     assert cfg.precision == "auto"
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "configs").glob("its_*.toml")), ids=str)
+def test_a_shipped_config_never_registers_over_the_model_it_starts_from(path):
+    # A run takes @champion of the name it registers under; one started from a
+    # shipped model under that model's own name would move the champion every
+    # user pulls to the run's versions.
+    from pipeline.tracking.run_tracker import model_name
+
+    cfg = load_config(path, ITSRunConfig)
+    starts = {
+        Path(p).stem for p in (cfg.training.upper_init, cfg.training.lower_init) if p
+    }
+    assert model_name(cfg) not in starts
 
 
 def test_precision_is_validated():
