@@ -208,9 +208,7 @@ def test_a_shipped_config_never_registers_over_the_model_it_starts_from(path):
     from pipeline.tracking.run_tracker import model_name
 
     cfg = load_config(path, ITSRunConfig)
-    starts = {
-        Path(p).stem for p in (cfg.training.upper_init, cfg.training.lower_init) if p
-    }
+    starts = {Path(p).stem for p in (cfg.training.upper_init, cfg.training.lower_init) if p}
     assert model_name(cfg) not in starts
 
 
