@@ -18,10 +18,11 @@ from models.training.layers import build_models
 from pipeline.config import ITSRunConfig
 from pipeline.its.local import ITSRun, run_its_local
 from pipeline.its.runner import run_step
+from pipeline.tracking.run_tracker import model_name
 from storage.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from storage.model_files import init_weights
 
-ROOT = __import__("pathlib").Path(__file__).resolve().parents[3]
+ROOT = Path(__file__).resolve().parents[3]
 
 MICRO = {
     "problem": {"n_tasks": 8, "n_uavs": 2},
@@ -205,8 +206,6 @@ def test_a_shipped_config_never_registers_over_the_model_it_starts_from(path):
     # A run takes @champion of the name it registers under; one started from a
     # shipped model under that model's own name would move the champion every
     # user pulls to the run's versions.
-    from pipeline.tracking.run_tracker import model_name
-
     cfg = load_config(path, ITSRunConfig)
     starts = {Path(p).stem for p in (cfg.training.upper_init, cfg.training.lower_init) if p}
     assert model_name(cfg) not in starts
