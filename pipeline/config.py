@@ -55,6 +55,10 @@ class PipelineConfig:
     #: Also register a version at every upper-baseline improvement, not only at the
     #: end (false keeps a short demo run to one version per run).
     register_improvements: bool = True
+    #: Also register the pair with the best greedy validation so far, under the
+    #: ``best-val`` alias (RL4CO's and Lightning's best checkpoint). ``@champion``
+    #: stays the rollout baseline's choice.
+    register_best_val: bool = True
     #: How long a learner waits for a shard that no worker delivers.
     shard_timeout_s: float = 900.0
     #: Retries of a shard whose worker died before a fresh worker takes over.

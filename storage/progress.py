@@ -72,6 +72,11 @@ def run_model_path(root: str | StoreRoot, run_id: str) -> str:
     return posixpath.join(run_dir(root, run_id), "model.pt")
 
 
+def run_best_val_path(root: str | StoreRoot, run_id: str) -> str:
+    """Where a run exports the pair with its best greedy validation so far."""
+    return posixpath.join(run_dir(root, run_id), "model-best-val.pt")
+
+
 def run_data_root(root: str | StoreRoot, run_id: str) -> str:
     """Where run ``run_id`` keeps its lower-layer datasets: ``<store>/runs/<RUN>/data``.
 

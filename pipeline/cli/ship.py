@@ -25,9 +25,12 @@ import torch
 from models.errors import InputError
 from models.training.metrics import migrate_row
 from storage.checkpoints import load_checkpoint
-from storage.progress import load_progress, run_dir, run_model_path
+from storage.progress import load_progress, run_best_val_path, run_dir, run_model_path
 
 REPO = Path(__file__).resolve().parents[2]
+#: Which of a run's exports ``--pick`` ships: the last registered one (``model.pt``,
+#: ``@champion``) or the one with the best greedy validation (``@best-val``).
+PICKS = ("last", "best-val")
 
 
 def _relative(path: str) -> str:
@@ -131,10 +134,13 @@ def ship(
     device: str,
     trained_by: str,
     stopped: bool = False,
+    pick: str = "last",
 ) -> dict[str, Any]:
     """Copy run ``run`` into ``out``. ``stopped`` accepts a run that was stopped
     before its schedule ended: its exported model is then its last registered
-    version, shipped with that version's history (the metadata says which step)."""
+    version, shipped with that version's history (the metadata says which step).
+    ``pick="best-val"`` ships the version with the best greedy validation instead
+    (``@best-val``), with its own history."""
     root = str(store.resolve())
     record = load_progress(root, run)  # StorageError is an InputError
     if record is None:
@@ -146,18 +152,31 @@ def ship(
             f"{progress['cursor']}/{progress['total_steps']}; resume it until it finishes "
             "(or pass --stopped to ship it as it stands)"
         )
-    model = Path(run_model_path(root, run))
-    if not model.is_file():
-        raise InputError(f"--run {run}: finished but has no exported model at {model}")
+    if pick not in PICKS:
+        raise InputError(f"--pick {pick!r}: choose one of {', '.join(PICKS)}")
+    if pick == "best-val":
+        model = Path(run_best_val_path(root, run))
+        if not model.is_file():
+            raise InputError(
+                f"--run {run}: no best-validation export at {model} (a run registers one "
+                "with MLflow tracking and [pipeline] register_best_val = true)"
+            )
+    else:
+        model = Path(run_model_path(root, run))
+        if not model.is_file():
+            raise InputError(f"--run {run}: finished but has no exported model at {model}")
     upper_from = "model"
-    if progress["status"] != "finished":
-        # The exported model of a stopped run is its last registered version: ship
-        # what that checkpoint holds, with its own history, not the record's.
+    if progress["status"] != "finished" or pick == "best-val":
+        # The exported model of a stopped run is its last registered version, and a
+        # best-validation export is the version of its step: ship what that
+        # checkpoint holds, with its own history, not the record's.
         ckpt = load_checkpoint(model)
         progress = {**progress, **{k: ckpt[k] for k in ("history", "wall_s", "cursor")}}
         upper_from = ckpt.get("upper_from", "model")
     meta = metadata(progress, name, config_file, device, trained_by, upper_from)
     meta["steps_done"] = f"{progress['cursor']} of {progress['total_steps']}"
+    if pick == "best-val":
+        meta["picked"] = "the pair with the run's best greedy validation (@best-val)"
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(model, out / f"{name}.pt")
     (out / f"{name}.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
@@ -189,12 +208,18 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         action="store_true",
         help="ship a run that was stopped before its schedule ended, as it stands",
     )
+    p.add_argument(
+        "--pick",
+        choices=PICKS,
+        default="last",
+        help="the last registered version (default) or the best greedy validation",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     meta = ship(
         args.store, args.run, args.name, args.config_file, args.out, args.device,
-        args.trained_by, args.stopped,
+        args.trained_by, args.stopped, args.pick,
     )  # fmt: skip
     print(
         f"shipped {args.name}: {meta['upper_epochs']} upper / {meta['lower_epochs']} lower "

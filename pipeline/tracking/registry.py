@@ -151,9 +151,11 @@ def register_model(
     name: str,
     alias: str = "champion",
     tags: dict[str, str] | None = None,
+    aliases: tuple[str, ...] = (),
 ) -> str:
     """Log ``checkpoint`` as a pyfunc model of MLflow run ``run_id``, register it as a
-    new version of ``name`` and point ``alias`` at it. Returns the version."""
+    new version of ``name`` and point ``alias`` at it (or every one of ``aliases``,
+    when given). Returns the version."""
     import mlflow
     import mlflow.pyfunc
     from mlflow import MlflowClient
@@ -171,7 +173,8 @@ def register_model(
     mv = client.get_model_version(name, str(info.registered_model_version))
     for key, value in (tags or {}).items():
         client.set_model_version_tag(name, mv.version, key, value)
-    client.set_registered_model_alias(name, alias, mv.version)
+    for each in aliases or (alias,):
+        client.set_registered_model_alias(name, each, mv.version)
     return str(mv.version)
 
 
@@ -235,6 +238,17 @@ def _parse(uri: str, client: Any, turi: str) -> tuple[str, str]:
             raise InputError(_unknown(uri, client, turi)) from None
         return name, version
     raise InputError(f"{uri}: use models:/<name>@<alias> or models:/<name>/<version>")
+
+
+def versions_of_run(tracking_uri: str, name: str, mlflow_run_id: str) -> list[dict[str, Any]]:
+    """The versions of ``name`` that MLflow run ``mlflow_run_id`` logged, oldest first,
+    each with its tags (``[]`` when the name is not registered yet)."""
+    from mlflow import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
+    found = client.search_model_versions(f"name='{name}' and run_id='{mlflow_run_id}'")
+    rows = [{"name": name, "version": str(mv.version), "tags": dict(mv.tags)} for mv in found]
+    return sorted(rows, key=lambda r: int(r["version"]))
 
 
 def list_models(tracking_uri: str | None = None) -> list[dict[str, Any]]:

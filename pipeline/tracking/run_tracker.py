@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 from models.configs import flatten
 from models.training.its_schedule import Step
 from pipeline.config import ITSRunConfig
-from storage.progress import load_progress, run_model_path
+from storage.progress import load_progress, run_best_val_path, run_model_path, save_progress
 
 if TYPE_CHECKING:
     from pipeline.its.coordinator import ITSController
@@ -54,11 +54,54 @@ def lower_improved(history: list[dict[str, Any]], metrics: dict[str, float]) -> 
     return not known or value > max(known)
 
 
+#: The alias of the version with the best greedy validation so far.
+BEST_VAL = "best-val"
+VAL_KEY = "upper/val_greedy_objective"
+
+
+def best_val_improved(history: list[dict[str, Any]], metrics: dict[str, float]) -> bool:
+    """Whether a ``train_upper`` step's greedy validation (the policy in training with
+    the current lower layer, on the fixed validation set) beats every earlier one of
+    the run. ``history`` is the run's rows before this step."""
+    value = metrics.get(VAL_KEY)
+    if value is None:
+        return False
+    known = [float(r[VAL_KEY]) for r in history if r["kind"] == "train_upper" and VAL_KEY in r]
+    return not known or value > max(known)
+
+
+def missing_registrations(
+    registered: list[dict[str, Any]], versions: list[dict[str, Any]]
+) -> list[dict[str, Any]]:
+    """The entries of ``registered`` (a progress record's list) plus every version in
+    ``versions`` (the registry's versions logged by this run: ``name``, ``version``,
+    ``tags``) that it lacks, in version order. A run stopped while MLflow was creating
+    a version, or before its record was saved again, leaves such a version out; its
+    tags say its step and why, unless the stop came before they were set."""
+    known = {(r["name"], str(r["version"])) for r in registered}
+    found = []
+    for v in versions:
+        if (v["name"], str(v["version"])) in known:
+            continue
+        tags = v.get("tags", {})
+        step = str(tags.get("step", ""))
+        found.append(
+            {
+                "name": v["name"],
+                "version": str(v["version"]),
+                "step": int(step) if step.isdigit() else None,
+                "why": tags.get("why") or "stopped during its registration",
+            }
+        )
+    return sorted([*registered, *found], key=lambda r: (r["name"], int(r["version"])))
+
+
 class RunTracker:
     def __init__(self, tracking_uri: str, config: ITSRunConfig, store: str, run_id: str) -> None:
         self.config, self.store, self.its_run_id = config, store, run_id
         self.tracking_uri = tracking_uri
         self.model_path = run_model_path(store, run_id)
+        self.best_val_path = run_best_val_path(store, run_id)
         self.ctl: ITSController | None = None
         self.callbacks: Any = None
         self.run_id = ""
@@ -83,6 +126,23 @@ class RunTracker:
         self.ctl = ctl
         if self.run_id and ctl.progress.tracking_run_id != self.run_id:
             ctl.progress = dataclasses.replace(ctl.progress, tracking_run_id=self.run_id)
+        if self.run_id and ctl.progress.cursor > 0:
+            self._recover_registrations(ctl)
+
+    def _recover_registrations(self, ctl: ITSController) -> None:
+        """On resume, list the versions this run registered that its record lacks."""
+        import dataclasses
+
+        from pipeline.tracking.registry import versions_of_run
+
+        versions = versions_of_run(self.tracking_uri, model_name(self.config), self.run_id)
+        merged = missing_registrations(ctl.progress.registered, versions)
+        if len(merged) == len(ctl.progress.registered):
+            return
+        added = [r["version"] for r in merged if r not in ctl.progress.registered]
+        log.info("the record now lists version(s) %s, registered before the stop", added)
+        ctl.progress = dataclasses.replace(ctl.progress, registered=merged)
+        save_progress(self.store, ctl.progress)
 
     def on_step(self, step: Step, metrics: dict[str, float]) -> None:
         if self.callbacks is None:
@@ -91,8 +151,8 @@ class RunTracker:
         pc = self.config.pipeline
         if not (pc.register and pc.register_improvements):
             return
-        if step.kind == "train_upper" and metrics.get("upper/baseline_updated", 0.0) >= 1.0:
-            self._register(step.index + 1, "baseline improvement")
+        if step.kind == "train_upper":
+            self._upper_registrations(step, metrics)
         elif (
             step.kind == "refresh_baseline"
             and self.ctl is not None
@@ -103,15 +163,50 @@ class RunTracker:
             # pair, so a run stopped later ships its newer lower layer too.
             self._register(step.index + 1, "lower improvement", upper_from="baseline")
 
-    def _register(self, cursor: int, why: str, upper_from: str = "model") -> None:
+    def _upper_registrations(self, step: Step, metrics: dict[str, float]) -> None:
+        """An accepted policy takes ``@champion``, a best validation ``@best-val``;
+        one version takes both when a step brings both."""
+        accepted = metrics.get("upper/baseline_updated", 0.0) >= 1.0
+        best = (
+            self.config.pipeline.register_best_val
+            and self.ctl is not None
+            and best_val_improved(self.ctl.progress.history[:-1], metrics)
+        )
+        if accepted and best:
+            self._register(
+                step.index + 1, "baseline improvement, best validation",
+                aliases=("champion", BEST_VAL), copy_to=self.best_val_path,
+            )  # fmt: skip
+        elif accepted:
+            self._register(step.index + 1, "baseline improvement")
+        elif best:
+            self._register(
+                step.index + 1, "best validation", aliases=(BEST_VAL,), path=self.best_val_path
+            )
+
+    def _register(
+        self,
+        cursor: int,
+        why: str,
+        upper_from: str = "model",
+        aliases: tuple[str, ...] = ("champion",),
+        path: str = "",
+        copy_to: str = "",
+    ) -> None:
+        """Export the model to ``path`` (the run's ``model.pt`` unless given; also to
+        ``copy_to``) and register it as a new version under ``aliases``."""
         import dataclasses
+        import shutil
 
         from pipeline.tracking.registry import register_model
 
         ctl = self.ctl
         if ctl is None or not self.callbacks:
             return
-        ctl.export_model(self.model_path, upper_from)
+        path = path or self.model_path
+        ctl.export_model(path, upper_from)
+        if copy_to:
+            shutil.copyfile(path, copy_to)
         p = self.config.problem
         upper_epochs = sum(r["kind"] == "train_upper" for r in ctl.progress.history)
         lower_epochs = sum(
@@ -121,8 +216,9 @@ class RunTracker:
         version = register_model(
             self.tracking_uri,
             self.run_id,
-            self.model_path,
+            path,
             name,
+            aliases=aliases,
             tags={
                 "n_uavs": "any" if p.mission is not None else str(p.n_uavs),
                 "n_tasks": str(p.n_tasks),
@@ -142,10 +238,11 @@ class RunTracker:
                 {"name": name, "version": version, "step": cursor, "why": why},
             ],
         )
+        # Saved now, not with the next step: a stop before that step ends would
+        # otherwise drop this version from the record.
+        save_progress(self.store, ctl.progress)
 
     def finish(self, ctl: ITSController) -> None:
-        from storage.progress import save_progress
-
         if self.callbacks is None:
             ctl.export_model(self.model_path)
             return

@@ -17,6 +17,8 @@ from mlflow import MlflowClient
 
 from pipeline.cli.main import main as dldrl
 from pipeline.its.local import load_dldrl_models
+from pipeline.tracking.registry import register_model, versions_of_run
+from pipeline.tracking.run_tracker import missing_registrations
 
 pytestmark = pytest.mark.distributed
 
@@ -52,10 +54,24 @@ def test_a_stopped_run_resumes_with_the_same_mlflow_run(tmp_path: Path, tracking
             "--out", str(shipped)]  # fmt: skip
     assert dldrl(["ship", *ship]) == 2  # not finished: nothing shipped
     assert not shipped.exists()
+    # What a stop in the middle of a registration leaves: a version MLflow holds for
+    # this run that the record does not list. The resume lists it again.
+    assert progress["registered"] == missing_registrations(
+        progress["registered"], versions_of_run(tracking_uri, "dldrl-u2-n8", run_id)
+    )
+    any_model = str(REPO / "checkpoints" / "dldrl-u4-n80.pt")
+    tags = {"step": "4", "why": "baseline improvement"}
+    lost = register_model(tracking_uri, run_id, any_model, "dldrl-u2-n8", tags=tags)
 
     again = _run("--resume", "r1", *common)
     assert again.returncode == 0, again.stderr[-2000:]
     done = json.loads((store / "runs" / "r1" / "progress.json").read_text())
+    assert {"name": "dldrl-u2-n8", "version": lost, "step": 4, "why": "baseline improvement"} in (
+        done["registered"]
+    )
+    assert [r["version"] for r in done["registered"]] == [
+        v["version"] for v in versions_of_run(tracking_uri, "dldrl-u2-n8", run_id)
+    ]
     assert done["status"] == "finished"
     assert done["tracking_run_id"] == run_id
     assert [r["step"] for r in done["history"]] == list(range(done["total_steps"]))
@@ -83,6 +99,19 @@ def test_a_stopped_run_resumes_with_the_same_mlflow_run(tmp_path: Path, tracking
     curve = [json.loads(line) for line in (shipped / "m.curve.jsonl").read_text().splitlines()]
     assert curve == done["history"]
     assert load_dldrl_models(shipped / "m.pt")[0].n_uavs == meta["n_uavs"]
+
+    # The pair with the best greedy validation is a version of its own, @best-val,
+    # exported at that step, and ships with --pick best-val.
+    vals = [r["upper/val_greedy_objective"] for r in uppers]
+    best = client.get_model_version_by_alias("dldrl-u2-n8", "best-val")
+    assert "best validation" in best.tags["why"]
+    best_step = int(best.tags["step"])
+    assert done["history"][best_step - 1]["upper/val_greedy_objective"] == max(vals)
+    assert dldrl(["ship", *ship, "--name", "b", "--pick", "best-val"]) == 0
+    best_meta = json.loads((shipped / "b.json").read_text())
+    assert best_meta["final_val_greedy_objective"] == max(vals)
+    assert best_meta["steps_done"] == f"{best_step} of {done['total_steps']}"
+    assert load_dldrl_models(shipped / "b.pt")[0].n_uavs == meta["n_uavs"]
 
 
 def test_input_mistakes_are_one_line_errors(tmp_path: Path, tracking_uri: str):
