@@ -154,19 +154,17 @@ def ship(
         )
     if pick not in PICKS:
         raise InputError(f"--pick {pick!r}: choose one of {', '.join(PICKS)}")
-    if pick == "best-val":
-        model = Path(run_best_val_path(root, run))
-        if not model.is_file():
-            raise InputError(
-                f"--run {run}: no best-validation export at {model} (a run registers one "
-                "with MLflow tracking and [pipeline] register_best_val = true)"
-            )
-    else:
-        model = Path(run_model_path(root, run))
-        if not model.is_file():
-            raise InputError(f"--run {run}: finished but has no exported model at {model}")
+    best = pick == "best-val"
+    model = Path(run_best_val_path(root, run) if best else run_model_path(root, run))
+    if not model.is_file():
+        raise InputError(
+            f"--run {run}: no best-validation export at {model} (a run registers one "
+            "with MLflow tracking and [pipeline] register_best_val = true)"
+            if best
+            else f"--run {run}: finished but has no exported model at {model}"
+        )
     upper_from = "model"
-    if progress["status"] != "finished" or pick == "best-val":
+    if progress["status"] != "finished" or best:
         # The exported model of a stopped run is its last registered version, and a
         # best-validation export is the version of its step: ship what that
         # checkpoint holds, with its own history, not the record's.
@@ -175,7 +173,7 @@ def ship(
         upper_from = ckpt.get("upper_from", "model")
     meta = metadata(progress, name, config_file, device, trained_by, upper_from)
     meta["steps_done"] = f"{progress['cursor']} of {progress['total_steps']}"
-    if pick == "best-val":
+    if best:
         meta["picked"] = "the pair with the run's best greedy validation (@best-val)"
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(model, out / f"{name}.pt")

@@ -149,13 +149,12 @@ def register_model(
     run_id: str,
     checkpoint: str,
     name: str,
-    alias: str = "champion",
+    aliases: str | tuple[str, ...] = "champion",
     tags: dict[str, str] | None = None,
-    aliases: tuple[str, ...] = (),
 ) -> str:
     """Log ``checkpoint`` as a pyfunc model of MLflow run ``run_id``, register it as a
-    new version of ``name`` and point ``alias`` at it (or every one of ``aliases``,
-    when given). Returns the version."""
+    new version of ``name`` and point ``aliases`` (one or several) at it. Returns the
+    version."""
     import mlflow
     import mlflow.pyfunc
     from mlflow import MlflowClient
@@ -173,8 +172,8 @@ def register_model(
     mv = client.get_model_version(name, str(info.registered_model_version))
     for key, value in (tags or {}).items():
         client.set_model_version_tag(name, mv.version, key, value)
-    for each in aliases or (alias,):
-        client.set_registered_model_alias(name, each, mv.version)
+    for alias in (aliases,) if isinstance(aliases, str) else aliases:
+        client.set_registered_model_alias(name, alias, mv.version)
     return str(mv.version)
 
 

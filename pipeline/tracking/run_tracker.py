@@ -172,17 +172,11 @@ class RunTracker:
             and self.ctl is not None
             and best_val_improved(self.ctl.progress.history[:-1], metrics)
         )
-        if accepted and best:
-            self._register(
-                step.index + 1, "baseline improvement, best validation",
-                aliases=("champion", BEST_VAL), copy_to=self.best_val_path,
-            )  # fmt: skip
-        elif accepted:
-            self._register(step.index + 1, "baseline improvement")
-        elif best:
-            self._register(
-                step.index + 1, "best validation", aliases=(BEST_VAL,), path=self.best_val_path
-            )
+        picks = [("champion", "baseline improvement")] if accepted else []
+        picks += [(BEST_VAL, "best validation")] if best else []
+        if picks:
+            aliases, whys = zip(*picks, strict=True)
+            self._register(step.index + 1, ", ".join(whys), aliases=aliases)
 
     def _register(
         self,
@@ -190,11 +184,10 @@ class RunTracker:
         why: str,
         upper_from: str = "model",
         aliases: tuple[str, ...] = ("champion",),
-        path: str = "",
-        copy_to: str = "",
     ) -> None:
-        """Export the model to ``path`` (the run's ``model.pt`` unless given; also to
-        ``copy_to``) and register it as a new version under ``aliases``."""
+        """Export the model to each alias's file in the run (``model.pt`` for
+        ``@champion``, ``model-best-val.pt`` for ``@best-val``) and register it as
+        a new version under ``aliases``."""
         import dataclasses
         import shutil
 
@@ -203,10 +196,10 @@ class RunTracker:
         ctl = self.ctl
         if ctl is None or not self.callbacks:
             return
-        path = path or self.model_path
+        path, *copies = (self.best_val_path if a == BEST_VAL else self.model_path for a in aliases)
         ctl.export_model(path, upper_from)
-        if copy_to:
-            shutil.copyfile(path, copy_to)
+        for copy in copies:
+            shutil.copyfile(path, copy)
         p = self.config.problem
         upper_epochs = sum(r["kind"] == "train_upper" for r in ctl.progress.history)
         lower_epochs = sum(
@@ -218,7 +211,7 @@ class RunTracker:
             self.run_id,
             path,
             name,
-            aliases=aliases,
+            aliases,
             tags={
                 "n_uavs": "any" if p.mission is not None else str(p.n_uavs),
                 "n_tasks": str(p.n_tasks),
