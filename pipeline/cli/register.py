@@ -85,7 +85,6 @@ def register_one(
         name,
         alias,
         {
-            "sha256": digest,
             # A V-agnostic model allocates to any fleet: its own kind in the registry.
             "n_uavs": "any" if upper.n_uavs is None else str(upper.n_uavs),
             "kind": "fleet" if upper.n_uavs is None else "paper",

@@ -154,7 +154,11 @@ def register_model(
 ) -> str:
     """Log ``checkpoint`` as a pyfunc model of MLflow run ``run_id``, register it as a
     new version of ``name`` and point ``aliases`` (one or several) at it. Returns the
-    version."""
+    version.
+
+    Every version is tagged with the file's ``sha256``: ``dldrl ship`` copies a run's
+    export byte for byte, so ``dldrl register --shipped`` can tell that the alias
+    already names this file and register no second copy of it."""
     import mlflow
     import mlflow.pyfunc
     from mlflow import MlflowClient
@@ -170,7 +174,8 @@ def register_model(
             registered_model_name=name,
         )
     mv = client.get_model_version(name, str(info.registered_model_version))
-    for key, value in (tags or {}).items():
+    digest = hashlib.sha256(Path(checkpoint).read_bytes()).hexdigest()
+    for key, value in {"sha256": digest, **(tags or {})}.items():
         client.set_model_version_tag(name, mv.version, key, value)
     for alias in (aliases,) if isinstance(aliases, str) else aliases:
         client.set_registered_model_alias(name, alias, mv.version)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import shutil
 from pathlib import Path
 
 import pytest
@@ -125,3 +127,29 @@ def test_models_and_runs_keep_their_artifacts_next_to_the_database(
         assert experiment is not None
         assert experiment.artifact_location == root
     assert any(p.is_file() for p in (tmp_path / "mlartifacts").rglob("*"))
+
+
+def test_a_shipped_copy_of_a_run_version_is_not_registered_a_second_time(
+    tracking_uri: str, tmp_path: Path
+) -> None:
+    # An ITS run registers its export; `dldrl ship` copies that file into
+    # checkpoints/; `dldrl register --shipped` must then find it already registered.
+    from mlflow import MlflowClient
+
+    from pipeline.cli.register import register_one
+    from pipeline.tracking.mlflow_run import experiment_id
+    from pipeline.tracking.registry import register_model
+
+    client = MlflowClient(tracking_uri=tracking_uri)
+    run = client.create_run(experiment_id(client, "its-run", tracking_uri))
+    export = tmp_path / "model.pt"
+    shutil.copyfile(SHIPPED / "dldrl-u4-n80.pt", export)
+    assert register_model(tracking_uri, run.info.run_id, str(export), "dldrl-x-u4-n80") == "1"
+    shipped = tmp_path / "dldrl-x-u4-n80.pt"
+    shutil.copyfile(export, shipped)
+    assert register_one(shipped, "dldrl-x-u4-n80", "champion", tracking_uri, {}) == ("1", False)
+    # Another file under the same name is a new version, and takes the alias.
+    other = SHIPPED / "dldrl-i-u4-n80.pt"
+    assert register_one(other, "dldrl-x-u4-n80", "champion", tracking_uri, {}) == ("2", True)
+    digest = hashlib.sha256(other.read_bytes()).hexdigest()
+    assert client.get_model_version("dldrl-x-u4-n80", "2").tags["sha256"] == digest
