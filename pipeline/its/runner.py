@@ -15,6 +15,7 @@ compares the lower data and the final weights.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any, Protocol
 
 from models.training.its_schedule import Step, StepKind
@@ -45,11 +46,53 @@ class Backend(Protocol):
     def refresh_baseline(self, step: Step) -> Metrics: ...
 
 
-def run_step(backend: Backend, step: Step) -> Metrics:
-    """Run ``step`` on ``backend``; the metrics gain ``time/<kind>_s``."""
+#: The kernel's CPU time counters (Linux).
+PROC_STAT = Path("/proc/stat")
+
+#: Steal from this fraction up is shown on the progress line.
+SHOWN_STEAL = 0.05
+
+
+def cpu_ticks(stat: Path = PROC_STAT) -> tuple[int, int] | None:
+    """(steal, total) clock ticks of all CPUs since boot, from the ``cpu`` line of
+    ``/proc/stat``; None where there is no such file (not Linux) or it has no steal
+    column. Total is user + nice + system + idle + iowait + irq + softirq + steal
+    (guest time is already inside user and nice)."""
+    try:
+        with stat.open(encoding="ascii") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if len(fields) < 9 or fields[0] != "cpu" or not all(v.isdigit() for v in fields[1:9]):
+        return None
+    ticks = [int(v) for v in fields[1:9]]
+    return ticks[7], sum(ticks)
+
+
+def steal_fraction(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """The share of CPU time the hypervisor gave to other guests between two
+    :func:`cpu_ticks` readings; None without both readings or without a tick between."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return (after[0] - before[0]) / (after[1] - before[1])
+
+
+def run_step(backend: Backend, step: Step, stat: Path = PROC_STAT) -> Metrics:
+    """Run ``step`` on ``backend``; the metrics gain ``time/<kind>_s`` and, on Linux,
+    ``time/<kind>_steal_fraction``.
+
+    Steal is the CPU time a virtual machine's host gave to other guests. On a shared
+    VM it makes the same step take several times longer from one hour to the next,
+    so each step's share is recorded next to its wall time: a timing figure taken
+    with steal is not one of this machine at rest. It is measured on the node that
+    runs the schedule (every node of a local cluster)."""
+    ticks = cpu_ticks(stat)
     t0 = time.perf_counter()
     metrics = dict(getattr(backend, step.kind)(step))
     metrics[f"time/{step.kind}_s"] = time.perf_counter() - t0
+    steal = steal_fraction(ticks, cpu_ticks(stat))
+    if steal is not None:
+        metrics[f"time/{step.kind}_steal_fraction"] = steal
     return metrics
 
 
@@ -67,4 +110,8 @@ def step_row(step: Step, metrics: Metrics) -> dict[str, Any]:
 def progress_line(step: Step, total: int, metrics: Metrics) -> str:
     """The line both executors print after a step: objectives and seconds."""
     shown = {k: round(v, 4) for k, v in metrics.items() if k.endswith(("objective", "_s"))}
-    return f"[{step.index + 1}/{total}] {step.phase} {step.kind} e={step.epoch} {shown}"
+    line = f"[{step.index + 1}/{total}] {step.phase} {step.kind} e={step.epoch} {shown}"
+    steal = metrics.get(f"time/{step.kind}_steal_fraction", 0.0)
+    if steal >= SHOWN_STEAL:
+        line += f" (CPU steal {steal:.0%}: the host gave that share of the time to other VMs)"
+    return line
