@@ -31,7 +31,7 @@ import dataclasses
 import statistics
 from pathlib import Path
 
-from benchmarks.its_ablation import curve, pooled_medians, store_root
+from benchmarks.run_curves import curve, plot_validation, pooled_medians, store_root
 from models.problem.checker import check_all
 from models.problem.generate import generate_instances
 from models.problem.instance import Instance
@@ -108,12 +108,7 @@ def paired_differences(
 
 
 def write_curves(runs: dict[str, RunProgress], medians: dict[str, float], out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4), sharey=True)
+    """``curves.csv`` (one row per upper epoch and run) and ``curves.png``."""
     with (out / "curves.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["arm", "upper_epoch", "wall_s", "normalised_s", "val_greedy_objective"])
@@ -121,20 +116,13 @@ def write_curves(runs: dict[str, RunProgress], medians: dict[str, float], out: P
             measured, normalised = curve(progress), curve(progress, medians)
             for (epoch, wall, val), (_, norm, _) in zip(measured, normalised, strict=True):
                 w.writerow([label, epoch, round(wall, 1), round(norm, 1), val])
-            values = [p[2] for p in measured]
-            axes[0].plot([p[0] for p in measured], values, marker=".", label=label)
-            axes[1].plot([p[1] / 60 for p in measured], values, marker=".", label=label)
-            axes[2].plot([p[1] / 60 for p in normalised], values, marker=".", label=label)
-    axes[0].set_xlabel("upper epoch")
-    axes[1].set_xlabel("measured wall time (min)")
-    axes[2].set_xlabel("normalised time (min): reference median per step kind")
-    axes[0].set_ylabel("greedy validation objective (tasks done)")
-    axes[0].legend()
-    for ax in axes:
-        ax.grid(alpha=0.3)
-    fig.suptitle("A continuation's CPU time: both layers or the upper layer alone")
-    fig.tight_layout()
-    fig.savefig(out / "curves.png", dpi=120)
+    plot_validation(
+        runs,
+        medians,
+        out / "curves.png",
+        "A continuation's CPU time: both layers or the upper layer alone",
+        "reference median per step kind",
+    )
 
 
 def main() -> None:

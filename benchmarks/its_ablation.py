@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import statistics
 import subprocess
 import sys
@@ -39,6 +38,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from benchmarks.run_curves import curve, plot_validation, pooled_medians, step_seconds, store_root
 from models.problem.checker import check_all
 from models.problem.generate import generate_instances
 from models.training.its_schedule import VARIANTS
@@ -56,11 +56,6 @@ STRATEGIES = {
 }
 assert set(STRATEGIES) <= set(VARIANTS)
 TEST_SEED, TEST_COUNT = 1234, 200
-
-
-def store_root() -> str:
-    home = Path(os.environ.get("DLDRL_HOME", "~/.dldrl")).expanduser().resolve()
-    return os.environ.get("DLDRL_STORE", str(home / "store"))
 
 
 def variant_config(variant: str, out_dir: Path) -> Path:
@@ -96,34 +91,6 @@ def run_variant(variant: str, seed: int, store: str, work: Path) -> RunProgress:
     if done is None or done.status != "finished":
         raise SystemExit(f"{rid}: run_its.py returned but the run is not finished")
     return done
-
-
-def step_seconds(row: dict[str, Any]) -> float:
-    return float(sum(v for k, v in row.items() if k.startswith("time/") and k.endswith("_s")))
-
-
-def pooled_medians(runs: dict[str, RunProgress]) -> dict[str, float]:
-    """Median seconds of each step kind over every step of every run."""
-    times: dict[str, list[float]] = {}
-    for progress in runs.values():
-        for row in progress.history:
-            times.setdefault(str(row["kind"]), []).append(step_seconds(row))
-    return {kind: statistics.median(v) for kind, v in times.items()}
-
-
-def curve(
-    progress: RunProgress, medians: dict[str, float] | None = None
-) -> list[tuple[int, float, float]]:
-    """(upper epoch, seconds so far, greedy validation objective) after each upper
-    epoch. Seconds are the steps' measured times, or with ``medians`` each step
-    counts the pooled median of its kind (the VM's speed drifts between runs)."""
-    elapsed = 0.0
-    rows = []
-    for row in progress.history:
-        elapsed += step_seconds(row) if medians is None else medians[str(row["kind"])]
-        if row.get("kind") == "train_upper" and "upper/val_greedy_objective" in row:
-            rows.append((int(row["epoch"]), elapsed, float(row["upper/val_greedy_objective"])))
-    return rows
 
 
 def test_objective(model: str, seed: int) -> float:
@@ -170,7 +137,13 @@ def report(runs: dict[str, RunProgress], store: str, out: Path, seed: int) -> li
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    plot(runs, medians, out / "its_ablation.png")
+    plot_validation(
+        {STRATEGIES[v]: p for v, p in runs.items()},
+        medians,
+        out / "its_ablation.png",
+        "ITS ablation, U4-N80 from scratch (cf. paper Fig. 5)",
+        "pooled median per step kind",
+    )
     print(
         "| strategy | steps | datasets generated | lower epochs | wall time | normalised "
         "time | final val. | best val. | test, greedy |"
@@ -184,32 +157,6 @@ def report(runs: dict[str, RunProgress], store: str, out: Path, seed: int) -> li
             f"| {r['test_greedy_objective']:.2f} |"
         )
     return rows
-
-
-def plot(runs: dict[str, RunProgress], medians: dict[str, float], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4), sharey=True)
-    for variant, progress in runs.items():
-        label = STRATEGIES[variant]
-        points, normalised = curve(progress), curve(progress, medians)
-        values = [p[2] for p in points]
-        axes[0].plot([p[0] for p in points], values, label=label)
-        axes[1].plot([p[1] / 60 for p in points], values, label=label)
-        axes[2].plot([p[1] / 60 for p in normalised], values, label=label)
-    axes[0].set_xlabel("upper epoch")
-    axes[1].set_xlabel("measured wall time (min)")
-    axes[2].set_xlabel("normalised time (min): pooled median per step kind")
-    axes[0].set_ylabel("greedy validation objective (tasks done)")
-    axes[0].legend()
-    for ax in axes:
-        ax.grid(alpha=0.3)
-    fig.suptitle("ITS ablation, U4-N80 from scratch (cf. paper Fig. 5)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
 
 
 def same_rows(a: RunProgress, b: RunProgress) -> tuple[int, int]:
