@@ -38,6 +38,8 @@ from models.problem.instance import Instance
 from models.problem.io import load_solutions
 from storage.progress import RunProgress, load_progress
 
+TITLE = "A continuation's CPU time: both layers or the upper layer alone"
+
 
 def load(store: str, spec: str) -> RunProgress:
     """The run ``RUN``, or with ``RUN:STEPS`` its first STEPS steps only (a run that
@@ -107,7 +109,9 @@ def paired_differences(
     return out
 
 
-def write_curves(runs: dict[str, RunProgress], medians: dict[str, float], out: Path) -> None:
+def write_curves(
+    runs: dict[str, RunProgress], medians: dict[str, float], out: Path, title: str
+) -> None:
     """``curves.csv`` (one row per upper epoch and run) and ``curves.png``."""
     with (out / "curves.csv").open("w", newline="") as f:
         w = csv.writer(f)
@@ -120,7 +124,7 @@ def write_curves(runs: dict[str, RunProgress], medians: dict[str, float], out: P
         runs,
         medians,
         out / "curves.png",
-        "A continuation's CPU time: both layers or the upper layer alone",
+        title,
         "reference median per step kind",
     )
 
@@ -131,6 +135,7 @@ def main() -> None:
     ap.add_argument("--labels", nargs="+", metavar="LABEL", help="one per run (default: run ids)")
     ap.add_argument("--reference", required=True, metavar="RUN", help="run giving step medians")
     ap.add_argument("--store", default=store_root())
+    ap.add_argument("--title", default=TITLE, help="the figure's title")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument(
         "--solutions",
@@ -160,7 +165,7 @@ def main() -> None:
         raise SystemExit(f"the reference run has no step of kind {sorted(missing)}")
     args.out.mkdir(parents=True, exist_ok=True)
     rows = [summary(label, p, medians) for label, p in runs.items()]
-    write_curves(runs, medians, args.out)
+    write_curves(runs, medians, args.out, args.title)
     print("reference medians (s): " + ", ".join(f"{k} {v:.1f}" for k, v in medians.items()))
     print(
         "| arm | upper epochs | lower epochs | normalised time | measured wall time "

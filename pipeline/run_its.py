@@ -172,6 +172,10 @@ def connect(address: str) -> None:
 
     if ray.is_initialized():
         return
+    if not sys.stdout.isatty():
+        # Ray colours the actors' line prefixes even into a log file or a pipe, where
+        # the escape codes are noise around every progress line.
+        os.environ.setdefault("RAY_COLOR_PREFIX", "0")
     if address == "auto" and not os.environ.get("RAY_ADDRESS") and not cluster_file_is_live():
         address = "local"
     if address != "local":

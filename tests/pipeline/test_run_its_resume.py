@@ -45,6 +45,9 @@ def test_a_stopped_run_resumes_with_the_same_mlflow_run(tmp_path: Path, tracking
     first = _run("--config", str(config), "--run-id", "r1", "--max-steps", "4", *common)
     assert first.returncode == 0, first.stderr[-2000:]
     assert "resume with: python pipeline/run_its.py --resume r1" in first.stdout
+    # The actors' progress lines reach a pipe as plain text, without colour codes.
+    assert "(ITSCoordinator pid=" in first.stdout + first.stderr
+    assert "\x1b[" not in first.stdout + first.stderr
     progress = json.loads((store / "runs" / "r1" / "progress.json").read_text())
     assert progress["cursor"] == 4
     assert progress["status"] == "running"
