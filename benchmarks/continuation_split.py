@@ -31,11 +31,12 @@ import dataclasses
 import statistics
 from pathlib import Path
 
-from benchmarks.run_curves import curve, plot_validation, pooled_medians, store_root
+from benchmarks.run_curves import curve, plot_validation, pooled_medians
 from models.problem.checker import check_all
 from models.problem.generate import generate_instances
 from models.problem.instance import Instance
 from models.problem.io import load_solutions
+from storage.filesystem import default_store
 from storage.progress import RunProgress, load_progress
 
 TITLE = "A continuation's CPU time: both layers or the upper layer alone"
@@ -134,7 +135,7 @@ def main() -> None:
     ap.add_argument("--runs", nargs="+", required=True, metavar="RUN[:STEPS]")
     ap.add_argument("--labels", nargs="+", metavar="LABEL", help="one per run (default: run ids)")
     ap.add_argument("--reference", required=True, metavar="RUN", help="run giving step medians")
-    ap.add_argument("--store", default=store_root())
+    ap.add_argument("--store", default=default_store())
     ap.add_argument("--title", default=TITLE, help="the figure's title")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument(

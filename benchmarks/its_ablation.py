@@ -38,12 +38,13 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from benchmarks.run_curves import curve, plot_validation, pooled_medians, step_seconds, store_root
+from benchmarks.run_curves import curve, plot_validation, pooled_medians, step_seconds
 from models.problem.checker import check_all
 from models.problem.generate import generate_instances
 from models.training.its_schedule import VARIANTS
 from models.training.metrics import migrate_row
 from pipeline.solvers import SolveOptions, solve
+from storage.filesystem import default_store
 from storage.progress import RunProgress, load_progress, run_model_path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -187,15 +188,15 @@ def main() -> None:
         help="only say how many history rows two runs in the store share exactly",
     )
     args = ap.parse_args()
+    store = default_store()
     if args.compare:
-        a, b = (load_progress(store_root(), r) for r in args.compare)
+        a, b = (load_progress(store, r) for r in args.compare)
         if a is None or b is None:
-            raise SystemExit(f"no such run in {store_root()}: {args.compare}")
+            raise SystemExit(f"no such run in {store}: {args.compare}")
         same, total = same_rows(a, b)
         print(f"{same} of {total} history rows agree exactly (times and rates left out)")
         return
     seed = int(tomllib.loads(CONFIG.read_text())["seed"])
-    store = store_root()
     runs: dict[str, RunProgress] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for variant in args.variants:

@@ -12,7 +12,6 @@ ran.
 
 from __future__ import annotations
 
-import os
 import statistics
 from collections.abc import Mapping
 from pathlib import Path
@@ -22,12 +21,6 @@ from storage.progress import RunProgress
 
 #: (upper epoch, seconds so far, greedy validation objective).
 Point = tuple[int, float, float]
-
-
-def store_root() -> str:
-    """The project's run store: ``$DLDRL_STORE``, else ``$DLDRL_HOME/store``."""
-    home = Path(os.environ.get("DLDRL_HOME", "~/.dldrl")).expanduser().resolve()
-    return os.environ.get("DLDRL_STORE", str(home / "store"))
 
 
 def step_seconds(row: Mapping[str, Any]) -> float:

@@ -53,10 +53,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 
 def resolve_store(flag: str | None, config: ITSRunConfig) -> str:
-    store = flag or config.pipeline.store or os.environ.get("DLDRL_STORE", "")
-    if not store:
-        home = Path(os.environ.get("DLDRL_HOME", "~/.dldrl")).expanduser().resolve()
-        store = str(home / "store")
+    from storage.filesystem import default_store
+
+    store = flag or config.pipeline.store or default_store()
     if "://" not in store and not os.path.isabs(store):
         raise InputError(
             f"store {store!r} must be an absolute path or a URI: a Ray job runs in a "

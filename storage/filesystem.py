@@ -88,6 +88,13 @@ class StoreRoot:
         return isinstance(self.fs, pafs.LocalFileSystem)
 
 
+def default_store() -> str:
+    """The project's store when none is given: ``$DLDRL_STORE``, else the ``store``
+    folder under ``$DLDRL_HOME`` (``~/.dldrl``)."""
+    home = Path(os.environ.get("DLDRL_HOME", "~/.dldrl")).expanduser().resolve()
+    return os.environ.get("DLDRL_STORE") or str(home / "store")
+
+
 def resolve_root(root: str | os.PathLike[str] | StoreRoot) -> StoreRoot:
     """Resolve a local path or filesystem URI to a :class:`StoreRoot`.
 

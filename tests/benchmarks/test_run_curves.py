@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks.run_curves import curve, plot_validation, pooled_medians, step_seconds, store_root
+from benchmarks.run_curves import curve, plot_validation, pooled_medians, step_seconds
 from storage.progress import RunProgress
 
 
@@ -63,16 +63,6 @@ def test_curve_on_normalised_time_depends_only_on_the_steps_run() -> None:
 def test_curve_needs_a_median_for_every_kind_it_meets() -> None:
     with pytest.raises(KeyError):
         curve(ALTERNATE, {"train_upper": 14.0})
-
-
-def test_store_root_follows_the_environment(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
-) -> None:
-    monkeypatch.delenv("DLDRL_STORE", raising=False)
-    monkeypatch.setenv("DLDRL_HOME", str(tmp_path))
-    assert store_root() == str(tmp_path.resolve() / "store")
-    monkeypatch.setenv("DLDRL_STORE", "/elsewhere/store")
-    assert store_root() == "/elsewhere/store"
 
 
 def test_plot_validation_writes_a_figure(tmp_path: Path) -> None:

@@ -10,7 +10,7 @@ import pyarrow.fs as pafs
 import pytest
 
 from storage import filesystem as sfs
-from storage.filesystem import StorageError, resolve_root
+from storage.filesystem import StorageError, default_store, resolve_root
 
 
 def test_local_path_and_file_uri_resolve_to_the_same_directory(
@@ -110,3 +110,13 @@ def test_store_root_pickles(tmp_path: Path) -> None:
     r = resolve_root(f"file://{tmp_path}")
     back = pickle.loads(pickle.dumps(r))
     assert (back.path, back.uri, back.is_local) == (r.path, r.uri, True)
+
+
+def test_default_store_follows_the_environment(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.delenv("DLDRL_STORE", raising=False)
+    monkeypatch.setenv("DLDRL_HOME", str(tmp_path))
+    assert default_store() == str(tmp_path.resolve() / "store")
+    monkeypatch.setenv("DLDRL_STORE", "/elsewhere/store")
+    assert default_store() == "/elsewhere/store"
