@@ -12,7 +12,9 @@ local Ray on 127.0.0.1; then it creates the ITS coordinator actor and waits for
 it, printing a line every 30 s. Ctrl-C (or SIGTERM) stops it, keeping every
 finished step, and prints how to resume; ``--resume RUN`` continues run RUN from its
 progress record in the store (the config comes from the record; ``--config`` may
-only raise ``its.epochs``).
+only raise ``its.epochs``). A run whose ``[pipeline] model_name`` is a shipped
+model's name is refused while ``models:/<name>@champion`` is the shipped checkpoint
+(``--replace-shipped-champion`` lets it take the alias).
 """
 
 from __future__ import annotations
@@ -49,6 +51,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--run-id", help="name of a new run (default: config name + time)")
     p.add_argument("--max-steps", type=int, help="stop after this many steps (resume later)")
     p.add_argument("--address", default="auto", help="Ray address (default: auto)")
+    p.add_argument(
+        "--replace-shipped-champion",
+        action="store_true",
+        help="let a run whose [pipeline] model_name is a shipped model's name move "
+        "that model's @champion to its own versions (refused by default)",
+    )
     return p.parse_args(argv)
 
 
@@ -250,6 +258,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if _already_finished(store, run_id, config):
             print(f"run {run_id} is already finished in {store}; nothing to do", flush=True)
             return 0
+        if config.pipeline.register:
+            from pipeline.tracking.run_tracker import model_name
+            from pipeline.tracking.shipped_guard import check_champion_is_not_shipped
+
+            check_champion_is_not_shipped(
+                tracking, model_name(config), args.replace_shipped_champion
+            )
         instance_set = check_instance_set(config, store, run_id)
         connect(args.address)
         check_resources(config)

@@ -50,7 +50,7 @@ def shipped_models(root: Path = SHIPPED) -> list[dict[str, Any]]:
     return out
 
 
-def _aliased_version(client: Any, name: str, alias: str) -> Any:
+def aliased_version(client: Any, name: str, alias: str) -> Any:
     """The version ``name@alias`` points at, or None when there is no such model or alias."""
     from mlflow.exceptions import MlflowException
 
@@ -73,7 +73,7 @@ def register_one(
     upper, _, _ = load_dldrl_models(path)  # refuse anything that is not a DL-DRL model
     digest = _sha256(path)
     client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
-    current = _aliased_version(client, name, alias)
+    current = aliased_version(client, name, alias)
     if current is not None and current.tags.get("sha256") == digest:
         return str(current.version), False
     exp_id = experiment_id(client, "dldrl-shipped", tracking_uri)
