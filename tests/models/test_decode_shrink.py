@@ -70,8 +70,13 @@ def test_gradients_through_the_shrinking_batch_equal_the_full_batch(seed):
         grads.append({k: p.grad for k, p in model.named_parameters() if p.grad is not None})
     assert grads[0].keys() == grads[1].keys()
     assert grads[0]
+    # atol 1e-5: a bias just before a batch norm (each encoder layer's ff.2) has a
+    # true gradient of zero, which the norm's mean subtraction cancels; what is left
+    # is fp32 rounding of the order of 1e-6, and it depends on the CPU's vector width
+    # and the thread count (1.2e-6 on an AVX2-only CPU at one thread). Every other
+    # gradient here is of order 1, where rtol 1e-4 is what binds.
     for name, g in grads[0].items():
-        torch.testing.assert_close(grads[1][name], g, rtol=1e-4, atol=1e-6, msg=name)
+        torch.testing.assert_close(grads[1][name], g, rtol=1e-4, atol=1e-5, msg=name)
 
 
 def test_the_batch_really_shrinks(monkeypatch):
