@@ -9,7 +9,6 @@ It is idempotent: a checkpoint whose sha256 the alias already points at is skipp
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -31,10 +30,6 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
     p.add_argument("--alias", default="champion")
     p.add_argument("--shipped", action="store_true", help="every model in checkpoints/")
     p.add_argument("--tracking-uri", help="MLflow store (default: the project's, ~/.dldrl)")
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def shipped_models(root: Path = SHIPPED) -> list[dict[str, Any]]:
@@ -68,10 +63,10 @@ def register_one(
 
     from pipeline.its.local import load_dldrl_models
     from pipeline.tracking.mlflow_run import experiment_id
-    from pipeline.tracking.registry import register_model
+    from pipeline.tracking.registry import file_sha256, register_model
 
     upper, _, _ = load_dldrl_models(path)  # refuse anything that is not a DL-DRL model
-    digest = _sha256(path)
+    digest = file_sha256(path)
     client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
     current = aliased_version(client, name, alias)
     if current is not None and current.tags.get("sha256") == digest:

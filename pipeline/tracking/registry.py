@@ -144,6 +144,11 @@ def _quiet_model_logging() -> Iterator[None]:
             os.environ["MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"] = bar
 
 
+def file_sha256(path: str | Path) -> str:
+    """The hex sha256 of a file: the ``sha256`` tag of every registered version."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def register_model(
     tracking_uri: str,
     run_id: str,
@@ -174,8 +179,7 @@ def register_model(
             registered_model_name=name,
         )
     mv = client.get_model_version(name, str(info.registered_model_version))
-    digest = hashlib.sha256(Path(checkpoint).read_bytes()).hexdigest()
-    for key, value in {"sha256": digest, **(tags or {})}.items():
+    for key, value in {"sha256": file_sha256(checkpoint), **(tags or {})}.items():
         client.set_model_version_tag(name, mv.version, key, value)
     for alias in (aliases,) if isinstance(aliases, str) else aliases:
         client.set_registered_model_alias(name, alias, mv.version)

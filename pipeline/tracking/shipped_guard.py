@@ -11,7 +11,6 @@ before any actor starts unless the user asks for it.
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 from models.errors import InputError
@@ -24,6 +23,7 @@ def shipped_champion(tracking_uri: str, name: str, root: Path | None = None) -> 
     from mlflow import MlflowClient
 
     from pipeline.cli.register import SHIPPED, aliased_version, shipped_models
+    from pipeline.tracking.registry import file_sha256
 
     found = [Path(m["path"]) for m in shipped_models(root or SHIPPED) if m["name"] == name]
     if not found or not found[0].is_file():
@@ -32,8 +32,7 @@ def shipped_champion(tracking_uri: str, name: str, root: Path | None = None) -> 
     current = aliased_version(client, name, "champion")
     if current is None:
         return None
-    digest = hashlib.sha256(found[0].read_bytes()).hexdigest()
-    return found[0] if current.tags.get("sha256") == digest else None
+    return found[0] if current.tags.get("sha256") == file_sha256(found[0]) else None
 
 
 def check_champion_is_not_shipped(

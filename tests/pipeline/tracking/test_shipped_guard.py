@@ -11,6 +11,7 @@ import pytest
 from models.errors import InputError
 from pipeline.cli.register import SHIPPED, register_one
 from pipeline.run_its import main as run_its
+from pipeline.tracking.mlflow_run import experiment_id
 from pipeline.tracking.registry import register_model
 from pipeline.tracking.shipped_guard import check_champion_is_not_shipped, shipped_champion
 
@@ -49,7 +50,9 @@ def test_the_guard_sees_the_shipped_file_only_while_champion_names_it(
     # longer does: resuming that run is the user's choice already made.
     from mlflow import MlflowClient
 
-    run = MlflowClient(tracking_uri=tracking_uri).create_run("0").info.run_id
+    # An experiment with its artifacts next to the database, not in ./mlruns.
+    client = MlflowClient(tracking_uri=tracking_uri)
+    run = client.create_run(experiment_id(client, "guard", tracking_uri)).info.run_id
     register_model(tracking_uri, run, str(SHIPPED / "dldrl-u6-n80.pt"), name)
     assert shipped_champion(tracking_uri, name, root) is None
     check_champion_is_not_shipped(tracking_uri, name, replace=False, root=root)
