@@ -9,6 +9,11 @@ Python loop runs over instances or UAVs.
 Gradients: the lower model runs under ``torch.no_grad()`` here, so the upper loss
 never reaches its weights; the upper layer's gradient comes only through the
 log-likelihood of the allocation (REINFORCE treats the reward as a constant).
+
+At inference each UAV's subset can get more than one route (:class:`LowerDecode`):
+the subsets of an allocation are independent orienteering problems whose prizes
+add up, so keeping the best route of every subset on its own is the best
+combination, at the cost of one decode per candidate and no search.
 """
 
 from __future__ import annotations
@@ -18,8 +23,56 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from models.augment import N_SYMMETRIES
 from models.lower.attention_model import AttentionModel
-from models.lower.subproblems import Layout, SubproblemBatch
+from models.lower.subproblems import Layout, SubproblemBatch, symmetric_copies
+
+#: Routes decoded per forward pass of the lower model when it decodes several per
+#: subset: bounds the attention's memory (rows x heads x nodes^2) on large fleets.
+ROUTES_PER_PASS = 2048
+
+
+@dataclass(frozen=True)
+class LowerDecode:
+    """How many routes the lower layer decodes for each UAV's subset; the best is kept.
+
+    ``augment``: 1-8 copies of the subset under the symmetries of the unit square
+    (copy 0 is the subset itself), each decoded greedily.
+    ``samples``: routes sampled from the lower policy on every copy besides its
+    greedy route. The greedy routes stay candidates because on large subsets a
+    sampled route is mostly worse than the greedy one (U4 N = 500: the best of 8 x 4
+    samples collected 3.5 % fewer tasks than the best of 8 greedy routes), so adding
+    samples never loses a task.
+    The default, one greedy route, is the paper's lower layer and what training uses.
+    """
+
+    augment: int = 1
+    samples: int = 0
+
+    def __post_init__(self) -> None:
+        for name, low, high in (("augment", 1, N_SYMMETRIES), ("samples", 0, None)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"lower {name} must be an integer >= {low}, got {value!r}")
+            if high is not None and value > high:
+                raise ValueError(
+                    f"lower {name} must be at most {high} (the symmetries of the square), "
+                    f"got {value}"
+                )
+
+    @property
+    def routes(self) -> int:
+        """Routes decoded per subset."""
+        return self.augment * (1 + self.samples)
+
+    @property
+    def suffix(self) -> str:
+        """What a solution's method name gains, e.g. ``-laug8`` or ``-laug8-lsampling16``."""
+        out = f"-laug{self.augment}" if self.augment > 1 else ""
+        return out + (f"-lsampling{self.samples}" if self.samples else "")
+
+
+GREEDY_ROUTES = LowerDecode()
 
 
 def subproblems_from_allocation(
@@ -121,9 +174,12 @@ def route_allocation(
     n_uavs: int,
     layout: Layout = "compact",
     end: Tensor | None = None,
+    decode: LowerDecode = GREEDY_ROUTES,
+    generator: torch.Generator | None = None,
 ) -> Routing:
-    """Route every UAV of every instance greedily with ``lower``, in one batch
-    (``max_length`` and ``end`` as in :func:`subproblems_from_allocation`)."""
+    """Route every UAV of every instance with ``lower``, in one batch (``max_length``
+    and ``end`` as in :func:`subproblems_from_allocation`): one greedy route per
+    subset, or with ``decode`` the best of several (``generator`` draws the samples)."""
     subs = subproblems_from_allocation(coords, prizes, max_length, uav, n_uavs, layout, end)
     # UAVs given no task (absent ones in a padded fleet, or unlucky samples) are not
     # routed: they stay home with nothing collected, which is what the decoder gives
@@ -134,10 +190,14 @@ def route_allocation(
     was_training = lower.training
     lower.eval()
     with torch.no_grad():
-        roll = lower(subs if everyone else subs.index(rows), "greedy")
+        busy_subs = subs if everyone else subs.index(rows)
+        if decode == GREEDY_ROUTES:
+            roll = lower(busy_subs, "greedy")
+            prize, actions = -roll.cost[:, 0], roll.actions[:, 0]
+        else:
+            prize, actions = best_routes(lower, busy_subs, decode, generator)
     lower.train(was_training)
     b = coords.shape[0]
-    prize, actions = -roll.cost[:, 0], roll.actions[:, 0]
     if not everyone:
         prize = torch.zeros(b * n_uavs, dtype=prize.dtype, device=prize.device).index_copy(
             0, rows, prize
@@ -146,3 +206,49 @@ def route_allocation(
             b * n_uavs, actions.shape[1], dtype=actions.dtype, device=actions.device
         ).index_copy(0, rows, actions)
     return Routing(prize=prize.view(b, n_uavs), actions=actions, subproblems=subs)
+
+
+def best_routes(
+    lower: AttentionModel,
+    subs: SubproblemBatch,
+    decode: LowerDecode,
+    generator: torch.Generator | None = None,
+) -> tuple[Tensor, Tensor]:
+    """The best of ``decode.routes`` routes of every subset: ([R] prize, [R, T] actions).
+
+    Every copy's greedy route comes first, then its samples; ties go to the lowest
+    copy, greedy before samples, so the untouched subset's greedy route wins unless
+    another route collects more. The lower model is in eval mode, where no route
+    depends on the other rows of its batch, so the subsets are decoded in passes of
+    at most :data:`ROUTES_PER_PASS` routes.
+    """
+    a, k = decode.augment, decode.samples
+    per_pass = max(1, ROUTES_PER_PASS // decode.routes)
+    dev = subs.coords.device
+    prizes: list[Tensor] = []
+    actions: list[Tensor] = []
+    for start in range(0, subs.size, per_pass):
+        part = subs.index(torch.arange(start, min(start + per_pass, subs.size), device=dev))
+        copies = symmetric_copies(part, a) if a > 1 else part
+        greedy = lower(copies, "greedy")
+        cost, acts = greedy.cost, greedy.actions  # [P*a, 1], [P*a, 1, T]
+        if k:
+            sampled = lower(copies, "sample", k, generator)
+            steps = max(acts.shape[-1], sampled.actions.shape[-1])
+            cost = torch.cat([cost, sampled.cost.to(cost.dtype)], dim=1)
+            acts = torch.cat([_pad_steps(acts, steps), _pad_steps(sampled.actions, steps)], 1)
+        prize = (-cost).reshape(part.size, decode.routes)  # [subset, (copy, route)]
+        best = prize.argmax(dim=1)  # the first maximum
+        rows = torch.arange(part.size, device=prize.device)
+        prizes.append(prize[rows, best])
+        actions.append(acts.reshape(part.size, decode.routes, -1)[rows, best])
+    if not prizes:  # no subset: nothing decoded
+        return torch.zeros(0, device=dev), torch.zeros(0, 0, dtype=torch.long, device=dev)
+    width = max(x.shape[-1] for x in actions)
+    return torch.cat(prizes), torch.cat([_pad_steps(x, width) for x in actions])
+
+
+def _pad_steps(actions: Tensor, steps: int) -> Tensor:
+    """``actions`` [..., T] padded to ``steps`` with the depot (node 0), where every
+    route has ended: decodes of different batches run different numbers of steps."""
+    return torch.nn.functional.pad(actions, (0, steps - actions.shape[-1]))

@@ -19,7 +19,12 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from models.adapter import route_allocation, subproblems_from_allocation
+from models.adapter import (
+    GREEDY_ROUTES,
+    LowerDecode,
+    route_allocation,
+    subproblems_from_allocation,
+)
 from models.augment import (
     N_SYMMETRIES,
     augment_coords,
@@ -304,12 +309,15 @@ def _route_rows(
     n_uavs: int,
     layout: Layout,
     dedupe: bool,
+    lower_decode: LowerDecode = GREEDY_ROUTES,
+    generator: torch.Generator | None = None,
 ) -> _Routed:
     """Route allocation rows ``uav`` [R, N] of instances ``batch[copy_of_row]``.
 
     Identical rows of the same instance give identical greedy routes (the lower model
     decodes each subset on its own), so with ``dedupe`` each distinct row is routed
-    once. The results do not depend on ``dedupe``.
+    once. The results do not depend on ``dedupe`` unless ``lower_decode`` samples, when
+    identical rows share one draw instead of getting one each.
     """
     r = uav.shape[0]
     rows = torch.arange(r, device=uav.device)
@@ -328,6 +336,8 @@ def _route_rows(
         n_uavs,
         layout,
         rows_batch.end,
+        lower_decode,
+        generator,
     )
     return _Routed(
         reward=routing.reward[rows].cpu(),
@@ -350,8 +360,10 @@ def solve_dldrl(
     augment: int = 1,
     precision: str = "auto",
     dedupe: bool = True,
+    lower_decode: LowerDecode = GREEDY_ROUTES,
 ) -> list[Solution]:
-    """Allocate with the upper policy (greedy, or best of K samples), route greedily.
+    """Allocate with the upper policy (greedy, or best of K samples), route each UAV's
+    subset greedily (the paper), or keep the best of several routes per subset.
 
     Args:
         augment: copies of each instance decoded together (:mod:`models.augment`):
@@ -363,6 +375,11 @@ def solve_dldrl(
             :mod:`models.precision`), ``fp32`` or ``bf16``. Lengths and the
             feasibility mask are float64 in every precision.
         dedupe: route each distinct allocation of an instance once (same result).
+        lower_decode: the lower layer's routes per subset (:class:`~models.adapter.LowerDecode`):
+            ``augment`` symmetric copies of every subset and ``samples`` sampled
+            routes on each, the best route of every UAV kept. Each allocation is then
+            ranked by the sum of its UAVs' best routes. The lower model decodes them in
+            passes of bounded size (:data:`~models.adapter.ROUTES_PER_PASS`).
 
     The candidates of an instance are ranked by the lower layer's reward; the first
     whose routes are within D on the *original* instance is kept (copy 0 is the
@@ -389,6 +406,7 @@ def solve_dldrl(
     name = method if k == 1 else f"{method}-sampling{k}"
     if augment > 1:
         name = f"{name}-aug{augment}"
+    name += lower_decode.suffix
     a = augment
     for chunk in same_size_chunks(instances, per_batch):
         t0 = time.perf_counter()
@@ -411,6 +429,8 @@ def solve_dldrl(
                     v,
                     layout,
                     dedupe,
+                    lower_decode,
+                    generator,
                 )
         # Candidates of each instance, best reward first (ties: lowest copy, sample).
         ranked = torch.sort(routed.reward.view(b, a * k), dim=1, descending=True, stable=True)

@@ -23,6 +23,8 @@ import torch
 
 from classical.milp import DEFAULT_MAX_TASKS as MILP_MAX_TASKS
 from classical.milp import DEFAULT_TIME_LIMIT as MILP_TIME_LIMIT
+from models.adapter import LowerDecode
+from models.augment import N_SYMMETRIES
 from models.errors import InputError
 from models.lower.attention_model import AttentionModel
 from models.precision import PRECISIONS
@@ -38,6 +40,10 @@ MODEL_METHODS = frozenset({"am", "dl-drl", "dl-drl-i", "kmeans-am"})
 
 #: Methods whose input the symmetries of the square can augment.
 AUGMENT_METHODS = frozenset({"am", "dl-drl", "dl-drl-i"})
+
+#: Methods whose lower layer can decode several routes per UAV subset
+#: (``lower_augment``, ``lower_samples``; :class:`models.adapter.LowerDecode`).
+LOWER_DECODE_METHODS = frozenset({"dl-drl", "dl-drl-i"})
 
 #: Searches that ``refine`` may name.
 REFINERS = ("pyvrp",)
@@ -88,8 +94,11 @@ class SolveOptions:
     none). ``precision`` is the learned methods' inference precision ("auto": bf16
     where the hardware has fast bf16 matmuls, see :mod:`models.precision`).
     ``augment = K`` decodes K symmetric copies of every instance and keeps the
-    best. ``polish`` runs one exhaustive pass of PyVRP's local search on every
-    solution; ``refine = "pyvrp"`` then warm-starts PyVRP from it for ``refine_time`` seconds.
+    best. ``lower_augment = K`` and ``lower_samples = S`` give every UAV's subset the
+    best of K symmetric copies, each with its greedy route and S sampled ones (1 and
+    0: one greedy route, the paper's). ``polish`` runs one exhaustive pass of PyVRP's
+    local search on every solution; ``refine = "pyvrp"`` then warm-starts PyVRP from
+    it for ``refine_time`` seconds.
     """
 
     method: str
@@ -106,6 +115,8 @@ class SolveOptions:
     device: str = "cpu"
     precision: str = "auto"
     augment: int = 1
+    lower_augment: int = 1
+    lower_samples: int = 0
     polish: bool = False
     refine: str | None = None
     refine_time: float = 1.0
@@ -121,13 +132,30 @@ class SolveOptions:
             )
         if self.decode not in ("greedy", "sampling"):
             raise InputError(f"decode must be 'greedy' or 'sampling', got {self.decode!r}")
-        for name, low in (("samples", 0), ("batch_size", 1), ("seed", 0), ("augment", 1)):
+        for name, low in (
+            ("samples", 0),
+            ("batch_size", 1),
+            ("seed", 0),
+            ("augment", 1),
+            ("lower_augment", 1),
+            ("lower_samples", 0),
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise InputError(f"{name} must be an integer >= {low}, got {value!r}")
         if self.augment > 1 and self.method not in AUGMENT_METHODS:
             raise InputError(
                 f"augment applies to {', '.join(sorted(AUGMENT_METHODS))}, not {self.method}"
+            )
+        if self.lower_augment > N_SYMMETRIES:
+            raise InputError(
+                f"lower_augment must be at most {N_SYMMETRIES} (the symmetries of the square), "
+                f"got {self.lower_augment}"
+            )
+        if self.lower_decode.routes > 1 and self.method not in LOWER_DECODE_METHODS:
+            raise InputError(
+                f"lower_augment and lower_samples apply to "
+                f"{', '.join(sorted(LOWER_DECODE_METHODS))}, not {self.method}"
             )
         for name in ("time_limit", "refine_time"):
             value = getattr(self, name)
@@ -139,6 +167,11 @@ class SolveOptions:
             raise InputError("ortools_gls applies to method 'ortools' only")
         if self.refine is not None and self.refine not in REFINERS:
             raise InputError(f"refine must be one of {', '.join(REFINERS)}, got {self.refine!r}")
+
+    @property
+    def lower_decode(self) -> LowerDecode:
+        """The lower layer's routes per UAV subset."""
+        return LowerDecode(self.lower_augment, self.lower_samples)
 
     @property
     def sample_count(self) -> int:
@@ -240,6 +273,7 @@ def _solve_dldrl(
         method=options.method,
         augment=options.augment,
         precision=options.precision,
+        lower_decode=options.lower_decode,
     )
 
 

@@ -16,10 +16,10 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from models.augment import N_SYMMETRIES, symmetry
+from models.augment import N_SYMMETRIES
 from models.errors import InputError
 from models.lower.attention_model import AttentionModel, routes_from_actions
-from models.lower.subproblems import Subproblem, SubproblemBatch, pad_subproblems
+from models.lower.subproblems import Subproblem, pad_subproblems, symmetric_copies
 from models.problem.batching import decode_plan, same_size_chunks
 from models.problem.checker import evaluate_routes, length_limit
 from models.problem.instance import Instance, Solution
@@ -40,19 +40,6 @@ def to_subproblem(instance: Instance) -> Subproblem:
         prizes=norm.prizes / (top if top > 0 else 1.0),
         max_distance=norm.max_distance,
         task_ids=np.arange(norm.n_tasks),
-    )
-
-
-def _symmetric_copies(batch: SubproblemBatch, copies: int) -> SubproblemBatch:
-    """``copies`` copies of every subproblem (instance-major), copy k under symmetry k."""
-    rep = batch.index(
-        torch.arange(batch.size, device=batch.coords.device).repeat_interleave(copies)
-    )
-    coords = rep.coords.clone()
-    for k in range(1, copies):
-        coords[k::copies] = symmetry(rep.coords[k::copies], k)
-    return SubproblemBatch(
-        coords, rep.prizes, rep.node_valid, rep.choosable, rep.max_length, rep.task_ids
     )
 
 
@@ -102,7 +89,7 @@ def solve_single_uav(
         t0 = time.perf_counter()
         batch = pad_subproblems([to_subproblem(instances[i]) for i in chunk]).to(device)
         if augment > 1:
-            batch = _symmetric_copies(batch, augment)
+            batch = symmetric_copies(batch, augment)
         with torch.no_grad():
             roll = model(batch, "sample" if k > 1 else "greedy", k, generator).best()
         routes = routes_from_actions(roll.actions[:, 0], batch.task_ids)

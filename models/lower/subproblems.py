@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from models.augment import N_SYMMETRIES, symmetry
 from models.problem.instance import FloatArray
 
 Layout = Literal["compact", "nslot"]
@@ -103,6 +104,30 @@ class SubproblemBatch:
     def ends(self) -> Tensor:
         """[B, 2] float64 where each route ends (node 0 when there is no end depot)."""
         return self.coords[:, 0] if self.end is None else self.end
+
+
+def symmetric_copies(batch: SubproblemBatch, copies: int) -> SubproblemBatch:
+    """``copies`` copies of every subproblem, instance-major (row ``i * copies + k`` is
+    subproblem i under symmetry k of the unit square; copy 0 is the subproblem itself).
+
+    A symmetry keeps every distance, so a route is as long on each copy; the end depot,
+    when there is one, moves with the rest. Task ids are shared by all copies, so a
+    route decoded on any copy maps back to the same tasks.
+    """
+    if isinstance(copies, bool) or not isinstance(copies, int) or not 1 <= copies <= N_SYMMETRIES:
+        raise ValueError(f"copies must be an integer in 1..{N_SYMMETRIES}, got {copies!r}")
+    rep = batch.index(
+        torch.arange(batch.size, device=batch.coords.device).repeat_interleave(copies)
+    )
+    coords = rep.coords.clone()
+    end = None if rep.end is None else rep.end.clone()
+    for k in range(1, copies):
+        coords[k::copies] = symmetry(rep.coords[k::copies], k)
+        if end is not None and rep.end is not None:
+            end[k::copies] = symmetry(rep.end[k::copies], k)
+    return SubproblemBatch(
+        coords, rep.prizes, rep.node_valid, rep.choosable, rep.max_length, rep.task_ids, end
+    )
 
 
 def uniform_batch(coords: FloatArray, max_distance: float) -> SubproblemBatch:

@@ -108,6 +108,23 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         "batch and keep the best solution (default 1: none; am: at most 8)",
     )
     p.add_argument(
+        "--lower-augment",
+        type=int_at_least(1),
+        default=1,
+        metavar="K",
+        help="dl-drl, dl-drl-i: route every UAV's task subset on K symmetric copies (at "
+        "most 8) and keep each UAV's best route; candidates are ranked by the sum "
+        "(default 1: one greedy route per UAV, the paper's)",
+    )
+    p.add_argument(
+        "--lower-samples",
+        type=int_at_least(0),
+        default=0,
+        metavar="S",
+        help="dl-drl, dl-drl-i: also sample S routes per UAV subset (on each "
+        "--lower-augment copy, besides its greedy route) and keep the best (default 0)",
+    )
+    p.add_argument(
         "--refine",
         choices=REFINERS,
         help="warm-start a search from every solution of the method: 'pyvrp' runs PyVRP's "
@@ -144,6 +161,8 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
         device=args.device,
         precision=args.precision,
         augment=args.augment,
+        lower_augment=args.lower_augment,
+        lower_samples=args.lower_samples,
         polish=args.polish,
         refine=args.refine,
         refine_time=args.refine_time,

@@ -33,9 +33,11 @@ number or a list), ``seed``, ``ortools_gls``, ``milp_max_tasks``, ``batch_size``
 first ``count`` instances only, as the paper ran Gurobi on 30 of 500), ``polish``
 (true: ``dldrl solve --polish``, one pass of PyVRP's local search on every solution,
 label "+ PyVRP LS", the time includes it), ``augment`` (K: ``dldrl solve --augment
-K``), ``refine = "pyvrp"`` with ``refine_time`` (seconds, a number or a list:
-``dldrl solve --refine pyvrp --refine-time S``, label "→ PyVRP S s", the time
-includes the method's).
+K``), ``lower_augment`` and ``lower_samples`` (``dldrl solve --lower-augment K
+--lower-samples S``: the best of K x (1 + S) routes, greedy and sampled, for every
+UAV's subset, label "laug K", "lsamp S"), ``refine = "pyvrp"`` with
+``refine_time`` (seconds, a number or a list: ``dldrl solve --refine pyvrp
+--refine-time S``, label "→ PyVRP S s", the time includes the method's).
 
 A *column* is one method with one setting of every option; a *cell* is one column on
 one (V, N) instance set. Unknown keys, unknown methods, bad V or N and a MILP column
@@ -53,10 +55,17 @@ from pathlib import Path
 from typing import Any
 
 from classical.pyvrp_solver import LOCAL_SEARCH_SUFFIX, refine_suffix
+from models.augment import N_SYMMETRIES
 from models.configs import ConfigError, from_dict
 from models.problem.missions import MissionSpec
 from models.training.config import DEVICE_PATTERN
-from pipeline.solvers import AUGMENT_METHODS, METHODS, MODEL_METHODS, SolveOptions
+from pipeline.solvers import (
+    AUGMENT_METHODS,
+    LOWER_DECODE_METHODS,
+    METHODS,
+    MODEL_METHODS,
+    SolveOptions,
+)
 
 #: Methods that run one instance at a time and may spread over a process pool.
 CLASSICAL = frozenset({"ortools", "pyvrp", "kmeans-vnd", "milp"})
@@ -122,6 +131,8 @@ class MethodEntry:
     train_n: int = 0
     polish: bool = False
     augment: int = 1
+    lower_augment: int = 1
+    lower_samples: int = 0
     refine: str = ""
     refine_time: Any = 1.0
 
@@ -166,6 +177,19 @@ class MethodEntry:
             raise ValueError(f"augment must be an integer >= 1, got {self.augment!r}")
         if self.augment > 1 and self.method not in AUGMENT_METHODS:
             raise ValueError(f"augment applies to {', '.join(sorted(AUGMENT_METHODS))} only")
+        for name, low in (("lower_augment", 1), ("lower_samples", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+            if value > low and self.method not in LOWER_DECODE_METHODS:
+                raise ValueError(
+                    f"{name} applies to {', '.join(sorted(LOWER_DECODE_METHODS))} only"
+                )
+        if self.lower_augment > N_SYMMETRIES:
+            raise ValueError(
+                f"lower_augment must be at most {N_SYMMETRIES} (the symmetries of the square), "
+                f"got {self.lower_augment}"
+            )
         if self.method in MODEL_METHODS and not self.model:
             raise ValueError(
                 f"method {self.method!r} needs model = a checkpoint path or a model URI "
@@ -205,6 +229,10 @@ class MethodEntry:
                 parts.append(f"{limit:g}s")
             if self.augment > 1 and not explicit:
                 parts.append(f"aug {self.augment}")
+            if self.lower_augment > 1 and not explicit:
+                parts.append(f"laug {self.lower_augment}")
+            if self.lower_samples and not explicit:
+                parts.append(f"lsamp {self.lower_samples}")
             label = f"{base} ({', '.join(parts)})" if parts else base
             if self.polish:
                 label += LOCAL_SEARCH_SUFFIX
@@ -232,6 +260,8 @@ class MethodEntry:
                     train_n=self.train_n,
                     polish=self.polish,
                     augment=self.augment,
+                    lower_augment=self.lower_augment,
+                    lower_samples=self.lower_samples,
                     refine_time=refine_time,
                     series=series,
                 )
@@ -260,6 +290,8 @@ class Column:
     train_n: int
     polish: bool = False
     augment: int = 1
+    lower_augment: int = 1
+    lower_samples: int = 0
     refine_time: float | None = None  # None: no refinement
     series: str = ""  # the frontier's line: this entry across its budgets
 
@@ -289,6 +321,10 @@ class Column:
             extra["polish"] = "pyvrp-ls"
         if self.augment > 1:
             extra["augment"] = self.augment
+        if self.lower_augment > 1:
+            extra["lower_augment"] = self.lower_augment
+        if self.lower_samples:
+            extra["lower_samples"] = self.lower_samples
         if self.refine_time is not None:
             extra["refine"] = {"search": "pyvrp", "time": self.refine_time}
         return extra | {
@@ -321,6 +357,8 @@ class Column:
             milp_max_tasks=self.milp_max_tasks,
             device=device,
             augment=self.augment,
+            lower_augment=self.lower_augment,
+            lower_samples=self.lower_samples,
             polish=self.polish,
             refine="pyvrp" if self.refine_time is not None else None,
             refine_time=self.refine_time or 1.0,

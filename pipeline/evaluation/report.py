@@ -305,6 +305,10 @@ def grid_params(grid: GridConfig, workers: int) -> dict[str, Any]:
             opts.append("polish=pyvrp-ls")
         if col.augment > 1:
             opts.append(f"augment={col.augment}")
+        if col.lower_augment > 1:
+            opts.append(f"lower_augment={col.lower_augment}")
+        if col.lower_samples:
+            opts.append(f"lower_samples={col.lower_samples}")
         if col.refine_time is not None:
             opts.append(f"refine=pyvrp refine_time={col.refine_time:g}")
         if col.uavs is not None:

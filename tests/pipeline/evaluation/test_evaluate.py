@@ -197,6 +197,43 @@ def test_solve_augmented_then_refined_from_the_command_line(checkpoints, tmp_pat
         assert g.objective <= a.objective <= r.objective
 
 
+def test_solve_with_lower_copies_and_samples_from_the_command_line(checkpoints, tmp_path):
+    """--lower-augment 8 is never worse than greedy on the same allocation; with
+    --lower-samples every route is still checked; bad values exit 2 in one line."""
+    insts = generate_instances(16, 2, 4, 8)
+    inst = tmp_path / "inst.json"
+    save_instances(inst, insts)
+    base = ["solve", str(inst), "--method", "dl-drl", "--model", str(checkpoints["its"])]
+    got = {}
+    for name, extra in (
+        ("greedy", []),
+        ("laug", ["--lower-augment", "8"]),
+        ("lsamp", ["--lower-augment", "2", "--lower-samples", "3", "--augment", "2"]),
+    ):
+        out = tmp_path / f"{name}.json"
+        code, _, err = _run([*base, *extra, "--out", str(out)])
+        assert code == 0, err
+        got[name] = load_solutions(out)
+        assert all(r.feasible for r in check_all(insts, got[name]))
+    assert {s.method for s in got["laug"]} == {"dl-drl-laug8"}
+    assert {s.method for s in got["lsamp"]} == {"dl-drl-aug2-laug2-lsampling3"}
+    for g, a in zip(got["greedy"], got["laug"], strict=True):
+        assert g.objective <= a.objective
+    for extra, message in (
+        (["--lower-augment", "9"], "lower_augment must be at most 8"),
+        (["--lower-samples", "-1"], "--lower-samples: must be >= 0"),
+    ):
+        code, _, err = _run([*base, *extra, "--out", str(tmp_path / "bad.json")])
+        assert code == 2
+        assert message in err
+        assert "Traceback" not in err
+    ortools = ["solve", str(inst), "--method", "ortools", "--lower-samples", "2"]
+    code, _, err = _run([*ortools, "--out", str(tmp_path / "bad.json")])
+    assert code == 2
+    assert "lower_augment and lower_samples apply to dl-drl, dl-drl-i, not ortools" in err
+    assert not (tmp_path / "bad.json").exists()
+
+
 GRID = """\
 title = "learned"
 uavs = [2]
@@ -418,6 +455,8 @@ def test_refine_columns_expand_per_budget_and_never_lose_a_task(checkpoints, tmp
         ("refine_time = [0.1, 0.2]", "refine_time lists need refine = 'pyvrp'"),
         ('refine = "pyvrp"\nrefine_time = -1', "refine_time must be a number > 0"),
         ("augment = 8", "augment applies to am, dl-drl, dl-drl-i only"),
+        ("lower_augment = 8", "lower_augment applies to dl-drl, dl-drl-i only"),
+        ("lower_samples = -1", "lower_samples must be an integer >= 0"),
     ],
 )
 def test_bad_search_keys_name_the_entry(tmp_path, body, message):
@@ -431,3 +470,22 @@ def test_bad_search_keys_name_the_entry(tmp_path, body, message):
 def test_every_shipped_grid_loads(path: Path) -> None:
     grid = load_grid(path)
     assert grid.columns
+
+
+def test_lower_decode_keys_label_cache_and_solve_a_column(tmp_path):
+    grid = tmp_path / "grid.toml"
+    grid.write_text(
+        "tasks = [10]\n[[methods]]\nmethod = 'dl-drl'\nmodel = 'm.pt'\n"
+        "lower_augment = 8\nlower_samples = 4\n"
+        "[[methods]]\nmethod = 'dl-drl'\nmodel = 'm.pt'\n",
+        encoding="utf-8",
+    )
+    lowered, plain = load_grid(grid).columns
+    assert lowered.label == "DL-DRL (Greedy, laug 8, lsamp 4)"
+    assert lowered.id != plain.id
+    settings = lowered.settings(4, 10, "cpu")
+    assert (settings["lower_augment"], settings["lower_samples"]) == (8, 4)
+    # A plain column's cache key is what it was before these keys existed.
+    assert "lower_augment" not in plain.settings(4, 10, "cpu")
+    options = lowered.options(4, 10, "cpu")
+    assert (options.lower_decode.augment, options.lower_decode.samples) == (8, 4)
