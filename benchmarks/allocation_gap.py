@@ -1,20 +1,29 @@
-"""Where a V-agnostic DL-DRL model loses against PyVRP: its allocation or its routing.
+"""Where a DL-DRL model loses against PyVRP: its allocation or its routing.
 
-On fresh missions (``models/problem/missions.py``) of each fleet size, three numbers
-per instance, each solution checked:
+On fresh instances of each fleet size, four numbers per instance, each solution
+checked:
 
 * **DL-DRL greedy**: the model's greedy allocation routed by its lower layer;
+* **same allocation, best of 8 lower routes**: that allocation, each UAV's subset
+  routed greedily on its 8 symmetric copies and the best route kept
+  (``dldrl solve --lower-augment 8``);
 * **same allocation, PyVRP routes**: each UAV's allocated tasks routed by PyVRP
   alone (one UAV, its own range, the end depot), so only the routing changes;
-* **PyVRP**: PyVRP on the whole mission, allocating and routing.
+* **PyVRP**: PyVRP on the whole instance, allocating and routing.
 
-The first gap is the lower layer's, the second the upper layer's. It also counts
-how many UAVs the greedy allocation leaves with at most one task (a fleet model
-that cannot tell its UAVs apart piles the tasks onto a few).
+The gap to the third is the lower layer's, from the third to the fourth the upper
+layer's. It also counts how many UAVs the greedy allocation leaves with at most one
+task (a fleet model that cannot tell its UAVs apart piles the tasks onto a few).
+
+The instances are missions of N = 100 (``models/problem/missions.py``) for a
+V-agnostic model, or with ``--tasks N`` the paper's uniform instances (unit prizes,
+D = 2) of N tasks for the model's own V.
 
 Usage (nothing else running)::
 
     .venv/bin/python -m benchmarks.allocation_gap --model checkpoints/dldrl-top-n100.pt
+    .venv/bin/python -m benchmarks.allocation_gap --model checkpoints/dldrl-cont2-u4-n200.pt \
+        --tasks 200
 """
 
 from __future__ import annotations
@@ -27,10 +36,12 @@ import numpy as np
 import torch
 
 from classical.pyvrp_solver import solve_pyvrp
+from models.adapter import LowerDecode
 from models.dldrl import UpperPolicy, allocate_tasks, encode_tasks, normalised_batch, solve_dldrl
 from models.lower.attention_model import AttentionModel
 from models.lower.subproblems import Layout
 from models.problem.checker import check_solution
+from models.problem.generate import generate_instances
 from models.problem.instance import Instance, Solution
 from models.problem.missions import MissionSpec, mission_instances
 from models.upper.fleet_model import FleetAllocationPolicy
@@ -71,18 +82,36 @@ def measure(
     count: int,
     seed: int,
     time_limit: float,
+    tasks: int = 0,
 ) -> dict[str, float]:
+    """Mean of each number over ``count`` instances: missions of 100 tasks, or with
+    ``tasks`` uniform instances of that many."""
     upper, lower, layout = models
-    spec = MissionSpec(fleet=(v, v), ranges=(0.5, 3.5))
-    instances = mission_instances(100, count, seed, spec)
+    if tasks:
+        instances = generate_instances(tasks, v, count, seed)
+    else:
+        instances = mission_instances(
+            100, count, seed, MissionSpec(fleet=(v, v), ranges=(0.5, 3.5))
+        )
+    agnostic = isinstance(upper, FleetAllocationPolicy)
     greedy = solve_dldrl(upper, lower, instances, "greedy", layout=layout)
-    batch = normalised_batch(instances, ranges=True)
+    copies = solve_dldrl(
+        upper, lower, instances, "greedy", layout=layout, lower_decode=LowerDecode(8)
+    )
+    batch = normalised_batch(instances, ranges=agnostic)
     with torch.no_grad():
         alloc = allocate_tasks(upper, encode_tasks(upper, batch), batch, "greedy", 1, None)
     allocation = alloc.uav[:, 0].numpy()
-    rows: dict[str, list[float]] = {"dldrl": [], "rerouted": [], "pyvrp": [], "idle": []}
+    rows: dict[str, list[float]] = {
+        "dldrl": [],
+        "lower_aug8": [],
+        "rerouted": [],
+        "pyvrp": [],
+        "idle": [],
+    }
     for i, inst in enumerate(instances):
         rows["dldrl"].append(_checked(inst, greedy[i]))
+        rows["lower_aug8"].append(_checked(inst, copies[i]))
         total = 0.0
         for sub in uav_missions(inst, allocation[i]):
             total += _checked(sub, solve_pyvrp(sub, time_limit))
@@ -94,23 +123,34 @@ def measure(
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--model", required=True, help="a V-agnostic DL-DRL checkpoint")
-    parser.add_argument("--uavs", type=int, nargs="+", default=[2, 4, 6])
+    parser.add_argument("--model", required=True, help="a DL-DRL checkpoint")
+    parser.add_argument("--uavs", type=int, nargs="+", help="default: 2 4 6, or the model's V")
+    parser.add_argument("--tasks", type=int, default=0, help="uniform instances of N tasks")
     parser.add_argument("--count", type=int, default=20)
     parser.add_argument("--seed", type=int, default=1234)
     parser.add_argument("--subset-time", type=float, default=0.3, help="PyVRP s per UAV")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     models = load_dldrl_models(args.model)
-    if not isinstance(models[0], FleetAllocationPolicy):
-        raise SystemExit(f"{args.model}: not a V-agnostic (fleet) model")
-    print("| V | DL-DRL greedy | same allocation, PyVRP routes | PyVRP 1 s | UAVs with <= 1 task |")
-    print("|---|---:|---:|---:|---:|")
-    for v in args.uavs:
-        r = measure(models, v, args.count, args.seed, args.subset_time)
+    fleet = models[0].n_uavs
+    if fleet is None:
+        uavs = args.uavs or [2, 4, 6]
+    elif not args.tasks:
+        raise SystemExit(f"{args.model}: allocates to V = {fleet}; give --tasks N")
+    elif args.uavs not in (None, [fleet]):
+        raise SystemExit(f"{args.model}: allocates to V = {fleet} only, not --uavs {args.uavs}")
+    else:
+        uavs = [fleet]
+    print(
+        "| V | DL-DRL greedy | same allocation, best of 8 lower routes | "
+        "same allocation, PyVRP routes | PyVRP 1 s | UAVs with <= 1 task |"
+    )
+    print("|---|---:|---:|---:|---:|---:|")
+    for v in uavs:
+        r = measure(models, v, args.count, args.seed, args.subset_time, args.tasks)
         print(
-            f"| {v} | {r['dldrl']:.2f} | {r['rerouted']:.2f} | {r['pyvrp']:.2f} | "
-            f"{r['idle']:.2f} of {v} |",
+            f"| {v} | {r['dldrl']:.2f} | {r['lower_aug8']:.2f} | {r['rerouted']:.2f} | "
+            f"{r['pyvrp']:.2f} | {r['idle']:.2f} of {v} |",
             flush=True,
         )
         print(json.dumps(r), flush=True)
