@@ -4,13 +4,12 @@ same allocation never executes fewer tasks than its greedy routes."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+import torch
 
-from benchmarks.allocation_gap import measure
+from benchmarks.allocation_gap import main, measure
 from pipeline.its.local import load_dldrl_models
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -26,17 +25,19 @@ def test_uniform_instances_of_the_models_fleet():
     assert max(r["dldrl"], r["lower_aug8"], r["rerouted"], r["pyvrp"]) <= 30
 
 
-def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "benchmarks.allocation_gap", "--model", str(MODEL), *args],
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+@pytest.fixture
+def threads():
+    """``main`` sets torch to one thread, as a benchmark should; the test process
+    gets its own count back."""
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
 
 
-def test_the_table_from_the_command_line():
-    proc = _run("--tasks", "20", "--count", "2", "--subset-time", "0.05")
-    assert proc.returncode == 0, proc.stderr
-    lines = proc.stdout.splitlines()
+def test_the_table_from_the_command_line(capsys, threads):
+    args = ["--model", str(MODEL), "--tasks", "20", "--count", "2", "--subset-time", "0.05"]
+    assert main(args) == 0
+    lines = capsys.readouterr().out.splitlines()
     assert lines[0].startswith("| V | DL-DRL greedy | same allocation, best of 8 lower routes |")
     assert lines[2].startswith("| 4 | ")
 
@@ -45,8 +46,6 @@ def test_the_table_from_the_command_line():
     ("args", "message"),
     [((), "allocates to V = 4; give --tasks N"), (("--tasks", "20", "--uavs", "6"), "V = 4 only")],
 )
-def test_a_paper_model_needs_its_own_fleet_and_a_task_count(args, message):
-    proc = _run(*args)
-    assert proc.returncode == 1
-    assert message in proc.stderr
-    assert "Traceback" not in proc.stderr
+def test_a_paper_model_needs_its_own_fleet_and_a_task_count(args, message, threads):
+    with pytest.raises(SystemExit, match=message):
+        main(["--model", str(MODEL), *args])

@@ -44,7 +44,7 @@ def clone_dir(tmp_path: Path) -> Path:
     return work
 
 
-def test_learned_search_block_runs_as_written(
+def test_learned_search_and_lower_decode_blocks_run_as_written(
     clone_dir: Path, tracking_uri: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("DLDRL_HOME", str(tmp_path / "home"))
@@ -53,7 +53,10 @@ def test_learned_search_block_runs_as_written(
     env = {**os.environ, "MLFLOW_TRACKING_URI": tracking_uri}
     commands = readme_block("learned-search")
     assert any("--refine pyvrp" in c for c in commands)
-    for command in commands:
+    # The lower-decode block too, in the same folder and registry (one set-up).
+    more = readme_block("lower-decode")
+    assert any("--lower-augment 8" in c for c in more)
+    for command in [*commands, *more]:
         proc = subprocess.run(
             ["bash", "-c", command], cwd=clone_dir, env=env, capture_output=True, text=True,
             timeout=300,
@@ -67,28 +70,9 @@ def test_learned_search_block_runs_as_written(
     assert {s.method for s in refined} == {"dl-drl → PyVRP 0.5 s"}
     assert {s.method for s in augmented} == {"dl-drl-aug8 + PyVRP LS"}
     assert all(s.time_s >= 0.5 for s in refined)  # the method's time plus the budget
-
-
-def test_lower_decode_block_runs_as_written(
-    clone_dir: Path, tracking_uri: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    monkeypatch.setenv("DLDRL_HOME", str(tmp_path / "home"))
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking_uri)
-    assert dldrl(["register", "--shipped"]) == 0
-    env = {**os.environ, "MLFLOW_TRACKING_URI": tracking_uri}
-    commands = readme_block("lower-decode")
-    assert any("--lower-augment 8" in c for c in commands)
-    for command in commands:
-        proc = subprocess.run(
-            ["bash", "-c", command], cwd=clone_dir, env=env, capture_output=True, text=True,
-            timeout=300,
-        )  # fmt: skip
-        assert proc.returncode == 0, f"{command}\n{proc.stdout}\n{proc.stderr}"
-        assert "Traceback" not in proc.stderr
-    insts = load_instances(clone_dir / "u4n200.json")
-    solved = load_solutions(clone_dir / "u4n200-laug8.json")
-    assert all(r.feasible for r in check_all(insts, solved))
-    assert {s.method for s in solved} == {"dl-drl-aug8-laug8"}
+    lowered = load_solutions(clone_dir / "u4n200-laug8.json")
+    assert all(r.feasible for r in check_all(insts, lowered))
+    assert {s.method for s in lowered} == {"dl-drl-aug8-laug8"}
 
 
 @pytest.mark.distributed
