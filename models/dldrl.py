@@ -476,37 +476,3 @@ def _first_feasible(
     empty: tuple[tuple[int, ...], ...] = tuple(() for _ in range(v))
     objective, lengths = evaluate_routes(instance, empty)
     return empty, objective, lengths
-
-
-def random_allocation_solve(
-    lower: AttentionModel, instances: Sequence[Instance], seed: int = 0, layout: Layout = "compact"
-) -> list[Solution]:
-    """A uniformly random allocation routed by the same lower model (a test baseline)."""
-    gen = torch.Generator().manual_seed(seed)
-    out = []
-    for inst in instances:
-        batch = normalised_batch([inst])
-        uav = torch.randint(0, inst.n_uavs, (1, inst.n_tasks), generator=gen)
-        routing = route_allocation(
-            lower,
-            batch.coords,
-            batch.prizes,
-            batch.route_lengths(),
-            uav,
-            inst.n_uavs,
-            layout,
-            batch.end,
-        )
-        routes = routes_from_actions(routing.actions, routing.subproblems.task_ids)
-        objective, lengths = evaluate_routes(inst, routes)
-        out.append(
-            Solution(
-                inst.name,
-                "random-allocation",
-                tuple(tuple(r) for r in routes),
-                objective,
-                lengths,
-                0.0,
-            )
-        )
-    return out

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from models.dldrl import random_allocation_solve, solve_dldrl
+from models.dldrl import solve_dldrl
 from models.errors import InputError
 from models.lower.attention_model import LowerModelConfig
 from models.problem.checker import check_all
 from models.problem.instance import Instance
+from models.random_allocation import random_allocation_solve
 
 SMALL_LOWER = LowerModelConfig(embed_dim=32, n_heads=4, n_layers=2, ff_hidden=64)
 

@@ -10,9 +10,10 @@ import pytest
 import torch
 
 from models.configs import ConfigError, from_dict, load_config
-from models.dldrl import random_allocation_solve, solve_dldrl
+from models.dldrl import solve_dldrl
 from models.problem.checker import check_all
 from models.problem.generate import generate_instances
+from models.random_allocation import random_allocation_solve
 from models.training.its_schedule import its_schedule
 from models.training.layers import build_models
 from pipeline.config import ITSRunConfig
