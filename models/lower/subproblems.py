@@ -123,8 +123,8 @@ def symmetric_copies(batch: SubproblemBatch, copies: int) -> SubproblemBatch:
     end = None if rep.end is None else rep.end.clone()
     for k in range(1, copies):
         coords[k::copies] = symmetry(rep.coords[k::copies], k)
-        if end is not None and rep.end is not None:
-            end[k::copies] = symmetry(rep.end[k::copies], k)
+        if end is not None:  # its rows of copy k still hold the untouched end depots
+            end[k::copies] = symmetry(end[k::copies], k)
     return SubproblemBatch(
         coords, rep.prizes, rep.node_valid, rep.choosable, rep.max_length, rep.task_ids, end
     )

@@ -5,11 +5,14 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from models.configs import load_config
 from models.lower.attention_model import AttentionModel, LowerModelConfig
+from models.problem.generate import generate_instances
+from models.problem.instance import Instance
 from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from pipeline.config import ITSRunConfig
 
@@ -36,3 +39,24 @@ def its_config(tmp_path: Path) -> Callable[[str], ITSRunConfig]:
         return load_config(path, ITSRunConfig)
 
     return load
+
+
+@pytest.fixture
+def solver_instances() -> Callable[[int], list[Instance]]:
+    """Instances for the DL-DRL solver at V = 3, by seed: 5 uniform ones of 25 tasks,
+    one in metres, one with prizes, an empty one and one of a single task."""
+
+    def make(seed: int) -> list[Instance]:
+        rng = np.random.default_rng(seed)
+        out = generate_instances(25, 3, 5, seed, max_distance=2.0)
+        out += [
+            Instance(rng.random(2) * 500, rng.random((12, 2)) * 900, 3, 700.0, name="metres"),
+            Instance(
+                rng.random(2), rng.random((9, 2)), 3, 1.5, prizes=rng.random(9), name="prizes"
+            ),
+            Instance(np.zeros(2), np.zeros((0, 2)), 3, 2.0, name="empty"),
+            Instance(np.zeros(2), np.array([[0.1, 0.1]]), 3, 2.0, name="one task"),
+        ]
+        return out
+
+    return make

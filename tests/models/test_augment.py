@@ -21,7 +21,6 @@ from models.errors import InputError
 from models.lower.attention_model import AttentionModel, LowerModelConfig
 from models.problem.checker import check_all, route_length
 from models.problem.generate import generate_instances
-from models.problem.instance import Instance
 
 CORNERS = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=torch.float64)
 
@@ -105,21 +104,10 @@ def test_permuted_copy_routes_map_back_to_the_same_tour():
     assert permute_tasks(prizes, order)[copy].tolist() == order[copy].float().tolist()
 
 
-def _instances(seed: int) -> list[Instance]:
-    rng = np.random.default_rng(seed)
-    out = generate_instances(25, 3, 5, seed, max_distance=2.0)
-    out += [
-        Instance(rng.random(2) * 500, rng.random((12, 2)) * 900, 3, 700.0, name="metres"),
-        Instance(rng.random(2), rng.random((9, 2)), 3, 1.5, prizes=rng.random(9), name="prizes"),
-        Instance(np.zeros(2), np.zeros((0, 2)), 3, 2.0, name="empty"),
-    ]
-    return out
-
-
 @pytest.mark.parametrize("decode", ["greedy", "sampling"])
-def test_augment_one_is_the_plain_solver(models, decode):
+def test_augment_one_is_the_plain_solver(models, decode, solver_instances):
     upper, lower = models
-    insts = _instances(0)
+    insts = solver_instances(0)
     kw = {"samples": 4, "precision": "fp32"}
     plain = solve_dldrl(
         upper, lower, insts, decode, generator=torch.Generator().manual_seed(1), **kw
@@ -133,9 +121,9 @@ def test_augment_one_is_the_plain_solver(models, decode):
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_augment_eight_is_checked_and_never_worse_than_greedy(models, seed):
+def test_augment_eight_is_checked_and_never_worse_than_greedy(models, seed, solver_instances):
     upper, lower = models
-    insts = _instances(seed)
+    insts = solver_instances(seed)
     greedy = solve_dldrl(upper, lower, insts, "greedy", precision="fp32")
     aug = solve_dldrl(upper, lower, insts, "greedy", augment=8, precision="fp32", batch_size=16)
     results = check_all(insts, aug)
@@ -145,9 +133,9 @@ def test_augment_eight_is_checked_and_never_worse_than_greedy(models, seed):
         assert s.method == "dl-drl-aug8"
 
 
-def test_sixteen_copies_with_sampling_are_checked(models):
+def test_sixteen_copies_with_sampling_are_checked(models, solver_instances):
     upper, lower = models
-    insts = _instances(7)
+    insts = solver_instances(7)
     sols = solve_dldrl(
         upper,
         lower,
@@ -163,10 +151,10 @@ def test_sixteen_copies_with_sampling_are_checked(models):
     assert {s.method for s in sols} == {"dl-drl-sampling3-aug16"}
 
 
-def test_bad_augment_is_an_error(models):
+def test_bad_augment_is_an_error(models, solver_instances):
     upper, lower = models
     with pytest.raises(ValueError, match="augment"):
-        solve_dldrl(upper, lower, _instances(0), augment=0)
+        solve_dldrl(upper, lower, solver_instances(0), augment=0)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

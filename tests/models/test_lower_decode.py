@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 
@@ -13,7 +12,6 @@ from models.dldrl import solve_dldrl
 from models.lower.subproblems import SubproblemBatch, symmetric_copies
 from models.problem.checker import check_all
 from models.problem.generate import generate_instances
-from models.problem.instance import Instance
 
 
 def _subsets(seed: int, b: int = 6, n: int = 24, v: int = 3, end: bool = False) -> SubproblemBatch:
@@ -136,22 +134,12 @@ def test_sampled_routes_follow_the_generator(models):
     assert torch.equal(a[1], b[1])
 
 
-def _instances(seed: int) -> list[Instance]:
-    rng = np.random.default_rng(seed)
-    out = generate_instances(25, 3, 5, seed, max_distance=2.0)
-    out += [
-        Instance(rng.random(2) * 500, rng.random((12, 2)) * 900, 3, 700.0, name="metres"),
-        Instance(rng.random(2), rng.random((9, 2)), 3, 1.5, prizes=rng.random(9), name="prizes"),
-        Instance(np.zeros(2), np.zeros((0, 2)), 3, 2.0, name="empty"),
-        Instance(np.zeros(2), np.array([[0.1, 0.1]]), 3, 2.0, name="one task"),
-    ]
-    return out
-
-
 @pytest.mark.parametrize("seed", range(4))
-def test_solver_with_lower_copies_is_checked_and_never_worse_than_greedy(models, seed):
+def test_solver_with_lower_copies_is_checked_and_never_worse_than_greedy(
+    models, seed, solver_instances
+):
     upper, lower = models
-    insts = _instances(seed)
+    insts = solver_instances(seed)
     greedy = solve_dldrl(upper, lower, insts, "greedy", precision="fp32")
     better = solve_dldrl(
         upper, lower, insts, "greedy", precision="fp32", lower_decode=LowerDecode(8)
@@ -165,9 +153,9 @@ def test_solver_with_lower_copies_is_checked_and_never_worse_than_greedy(models,
         assert s.method == "dl-drl-laug8"
 
 
-def test_solver_with_every_kind_of_copy_and_sample_is_checked(models):
+def test_solver_with_every_kind_of_copy_and_sample_is_checked(models, solver_instances):
     upper, lower = models
-    insts = _instances(9)
+    insts = solver_instances(9)
     sols = solve_dldrl(
         upper,
         lower,
