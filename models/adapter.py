@@ -43,14 +43,24 @@ class LowerDecode:
     sampled route is mostly worse than the greedy one (U4 N = 500: the best of 8 x 4
     samples collected 3.5 % fewer tasks than the best of 8 greedy routes), so adding
     samples never loses a task.
+    ``top``: with several upper candidates per instance (sampling, ``--augment``),
+    give these routes only to the ``top`` best of them as ranked by their greedy
+    routes; the others keep their greedy routes and are not re-ranked (0: all). The
+    best candidate can only improve on the greedy ranking's best, since each
+    re-routed one keeps its greedy route among its own.
     The default, one greedy route, is the paper's lower layer and what training uses.
     """
 
     augment: int = 1
     samples: int = 0
+    top: int = 0
 
     def __post_init__(self) -> None:
-        for name, low, high in (("augment", 1, N_SYMMETRIES), ("samples", 0, None)):
+        for name, low, high in (
+            ("augment", 1, N_SYMMETRIES),
+            ("samples", 0, None),
+            ("top", 0, None),
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"lower {name} must be an integer >= {low}, got {value!r}")
@@ -59,6 +69,8 @@ class LowerDecode:
                     f"lower {name} must be at most {high} (the symmetries of the square), "
                     f"got {value}"
                 )
+        if self.top and self.routes == 1:
+            raise ValueError("lower top needs more than one route per subset (augment or samples)")
 
     @property
     def routes(self) -> int:
@@ -67,9 +79,11 @@ class LowerDecode:
 
     @property
     def suffix(self) -> str:
-        """What a solution's method name gains, e.g. ``-laug8`` or ``-laug8-lsampling16``."""
+        """What a solution's method name gains, e.g. ``-laug8``, ``-laug8-lsampling16``
+        or ``-laug8-ltop4``."""
         out = f"-laug{self.augment}" if self.augment > 1 else ""
-        return out + (f"-lsampling{self.samples}" if self.samples else "")
+        out += f"-lsampling{self.samples}" if self.samples else ""
+        return out + (f"-ltop{self.top}" if self.top else "")
 
 
 GREEDY_ROUTES = LowerDecode()
@@ -230,10 +244,13 @@ def best_routes(
     for start in range(0, subs.size, per_pass):
         part = subs.index(torch.arange(start, min(start + per_pass, subs.size), device=dev))
         copies = symmetric_copies(part, a) if a > 1 else part
-        greedy = lower(copies, "greedy")
+        # Greedy and sampled routes decode from the same embeddings (eval mode: the
+        # encoder is deterministic), so each copy is encoded once.
+        emb = lower.encode(copies) if k else None
+        greedy = lower(copies, "greedy", embeddings=emb)
         cost, acts = greedy.cost, greedy.actions  # [P*a, 1], [P*a, 1, T]
         if k:
-            sampled = lower(copies, "sample", k, generator)
+            sampled = lower(copies, "sample", k, generator, embeddings=emb)
             steps = max(acts.shape[-1], sampled.actions.shape[-1])
             cost = torch.cat([cost, sampled.cost.to(cost.dtype)], dim=1)
             acts = torch.cat([_pad_steps(acts, steps), _pad_steps(sampled.actions, steps)], 1)

@@ -379,7 +379,9 @@ def solve_dldrl(
             ``augment`` symmetric copies of every subset and ``samples`` sampled
             routes on each, the best route of every UAV kept. Each allocation is then
             ranked by the sum of its UAVs' best routes. The lower model decodes them in
-            passes of bounded size (:data:`~models.adapter.ROUTES_PER_PASS`).
+            passes of bounded size (:data:`~models.adapter.ROUTES_PER_PASS`). With
+            ``lower_decode.top = M`` every candidate is first routed greedily and only
+            the M best get these routes (a two-stage decode).
 
     The candidates of an instance are ranked by the lower layer's reward; the first
     whose routes are within D on the *original* instance is kept (copy 0 is the
@@ -420,22 +422,36 @@ def solve_dldrl(
                 tasks = encode_tasks(upper, aug)
             # allocate() decodes in fp32 whatever precision the encoder ran in.
             alloc = allocate_tasks(upper, tasks, aug, "sample" if k > 1 else "greedy", k, generator)
+            rows = alloc.uav.reshape(b * a * k, n)
+            copy_of_row = torch.arange(b * a, device=device).repeat_interleave(k)
+            top = lower_decode.top if 0 < lower_decode.top < a * k else a * k
+            # Candidates of instance j that get lower_decode's routes: all, or the top
+            # best by their greedy routes ([b, top], as candidate numbers c < a*k).
+            chosen = torch.arange(a * k).expand(b, a * k)
             with autocast(prec, device):
+                if top < a * k:
+                    greedy = _route_rows(lower, aug, copy_of_row, rows, v, layout, dedupe)
+                    by_greedy = torch.sort(
+                        greedy.reward.view(b, a * k), dim=1, descending=True, stable=True
+                    )
+                    chosen = by_greedy.indices[:, :top]
+                    picked = (chosen + a * k * torch.arange(b)[:, None]).reshape(-1).to(device)
+                    rows, copy_of_row = rows[picked], copy_of_row[picked]
                 routed = _route_rows(
-                    lower,
-                    aug,
-                    torch.arange(b * a, device=device).repeat_interleave(k),
-                    alloc.uav.reshape(b * a * k, n),
-                    v,
-                    layout,
-                    dedupe,
-                    lower_decode,
-                    generator,
+                    lower, aug, copy_of_row, rows, v, layout, dedupe, lower_decode, generator
                 )
-        # Candidates of each instance, best reward first (ties: lowest copy, sample).
-        ranked = torch.sort(routed.reward.view(b, a * k), dim=1, descending=True, stable=True)
+        # Candidates of each instance, best reward first (ties: lowest copy, sample;
+        # with lower_decode.top, the better greedy rank).
+        ranked = torch.sort(routed.reward.view(b, top), dim=1, descending=True, stable=True)
         found = [
-            _first_feasible(instances[i], routed, j, ranked.indices[j].tolist(), a * k, k, order)
+            _first_feasible(
+                instances[i],
+                routed,
+                j,
+                ranked.indices[j].tolist(),
+                top,
+                None if order is None else [order[j * a + int(c) // k] for c in chosen[j]],
+            )
             for j, i in enumerate(chunk)
         ]
         per_instance = (time.perf_counter() - t0) / len(chunk)
@@ -450,11 +466,11 @@ def _first_feasible(
     j: int,
     candidates: list[int],
     per_instance: int,
-    samples: int,
-    order: Tensor | None,
+    orders: list[Tensor] | None,
 ) -> tuple[tuple[tuple[int, ...], ...], float, tuple[float, ...]]:
     """(routes, objective, lengths) of the first candidate of instance ``j`` of the
-    chunk within D on ``instance`` (original coordinates).
+    chunk within D on ``instance`` (original coordinates). ``orders``: the task order
+    of each of the instance's ``per_instance`` candidates' copy, beyond 8 copies.
 
     A transformed copy can make a route a hair longer in original coordinates than
     the decoder measured; such a candidate is skipped. If none fits (it cannot for
@@ -466,8 +482,8 @@ def _first_feasible(
         u = int(routed.unique[j * per_instance + c])
         rows = slice(u * v, (u + 1) * v)
         routes = routes_from_actions(routed.actions[rows], routed.task_ids[rows])
-        if order is not None:
-            copy_order = order[j * (per_instance // samples) + c // samples].tolist()
+        if orders is not None:
+            copy_order = orders[c].tolist()
             routes = [[copy_order[t] for t in route] for route in routes]
         objective, lengths = evaluate_routes(instance, routes)
         if all(length <= limit for length, limit in zip(lengths, limits, strict=True)):

@@ -96,9 +96,10 @@ class SolveOptions:
     ``augment = K`` decodes K symmetric copies of every instance and keeps the
     best. ``lower_augment = K`` and ``lower_samples = S`` give every UAV's subset the
     best of K symmetric copies, each with its greedy route and S sampled ones (1 and
-    0: one greedy route, the paper's). ``polish`` runs one exhaustive pass of PyVRP's
-    local search on every solution; ``refine = "pyvrp"`` then warm-starts PyVRP from
-    it for ``refine_time`` seconds.
+    0: one greedy route, the paper's); ``lower_top = M`` gives those routes only to the
+    M best upper candidates by their greedy routes (0: all). ``polish`` runs one
+    exhaustive pass of PyVRP's local search on every solution; ``refine = "pyvrp"``
+    then warm-starts PyVRP from it for ``refine_time`` seconds.
     """
 
     method: str
@@ -117,6 +118,7 @@ class SolveOptions:
     augment: int = 1
     lower_augment: int = 1
     lower_samples: int = 0
+    lower_top: int = 0
     polish: bool = False
     refine: str | None = None
     refine_time: float = 1.0
@@ -139,6 +141,7 @@ class SolveOptions:
             ("augment", 1),
             ("lower_augment", 1),
             ("lower_samples", 0),
+            ("lower_top", 0),
         ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
@@ -152,11 +155,14 @@ class SolveOptions:
                 f"lower_augment must be at most {N_SYMMETRIES} (the symmetries of the square), "
                 f"got {self.lower_augment}"
             )
-        if self.lower_decode.routes > 1 and self.method not in LOWER_DECODE_METHODS:
+        routes = self.lower_augment * (1 + self.lower_samples)
+        if (routes > 1 or self.lower_top) and self.method not in LOWER_DECODE_METHODS:
             raise InputError(
-                f"lower_augment and lower_samples apply to "
+                f"lower_augment, lower_samples and lower_top apply to "
                 f"{', '.join(sorted(LOWER_DECODE_METHODS))}, not {self.method}"
             )
+        if self.lower_top and routes == 1:
+            raise InputError("lower_top needs lower_augment > 1 or lower_samples > 0")
         for name in ("time_limit", "refine_time"):
             value = getattr(self, name)
             if value is None and name == "time_limit":
@@ -171,7 +177,7 @@ class SolveOptions:
     @property
     def lower_decode(self) -> LowerDecode:
         """The lower layer's routes per UAV subset."""
-        return LowerDecode(self.lower_augment, self.lower_samples)
+        return LowerDecode(self.lower_augment, self.lower_samples, self.lower_top)
 
     @property
     def sample_count(self) -> int:

@@ -134,6 +134,7 @@ class AttentionModel(nn.Module):
         samples: int = 1,
         generator: torch.Generator | None = None,
         shrink: bool = True,
+        embeddings: Tensor | None = None,
     ) -> LowerRollout:
         """Decode ``samples`` routes per subproblem.
 
@@ -142,13 +143,20 @@ class AttentionModel(nn.Module):
         ``shrink``: finished routes leave the batch (Kool's ``shrink_size``), with or
         without gradients; greedy routes are the same either way, sampled ones are
         drawn in another order from ``generator``.
+        ``embeddings``: this batch's :meth:`encode` output, when the caller has it
+        already (decoding the same subsets twice); its gradient, if any, is the caller's.
         """
         if decode not in ("greedy", "sample"):
             raise ValueError(f"decode must be 'greedy' or 'sample', got {decode!r}")
         if samples < 1:
             raise ValueError("samples must be >= 1")
         b = batch.size
-        emb = self.encode(batch)
+        emb = self.encode(batch) if embeddings is None else embeddings
+        if emb.shape[:2] != batch.coords.shape[:2]:
+            raise ValueError(
+                f"embeddings of shape {tuple(emb.shape)} do not fit a batch of "
+                f"{tuple(batch.coords.shape[:2])} subsets x nodes"
+            )
         valid = batch.node_valid.to(emb.dtype)
         graph = (emb * valid[..., None]).sum(1) / valid.sum(1, keepdim=True)
         if samples > 1:

@@ -125,6 +125,15 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         "--lower-augment copy, besides its greedy route) and keep the best (default 0)",
     )
     p.add_argument(
+        "--lower-top",
+        type=int_at_least(0),
+        default=0,
+        metavar="M",
+        help="dl-drl, dl-drl-i: with several upper candidates (sampling, --augment), route "
+        "all greedily first and give the --lower-augment/--lower-samples routes only to "
+        "the M best (default 0: to all)",
+    )
+    p.add_argument(
         "--refine",
         choices=REFINERS,
         help="warm-start a search from every solution of the method: 'pyvrp' runs PyVRP's "
@@ -163,6 +172,7 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
         augment=args.augment,
         lower_augment=args.lower_augment,
         lower_samples=args.lower_samples,
+        lower_top=args.lower_top,
         polish=args.polish,
         refine=args.refine,
         refine_time=args.refine_time,

@@ -35,9 +35,10 @@ first ``count`` instances only, as the paper ran Gurobi on 30 of 500), ``polish`
 label "+ PyVRP LS", the time includes it), ``augment`` (K: ``dldrl solve --augment
 K``), ``lower_augment`` and ``lower_samples`` (``dldrl solve --lower-augment K
 --lower-samples S``: the best of K x (1 + S) routes, greedy and sampled, for every
-UAV's subset, label "laug K", "lsamp S"), ``refine = "pyvrp"`` with
-``refine_time`` (seconds, a number or a list: ``dldrl solve --refine pyvrp
---refine-time S``, label "→ PyVRP S s", the time includes the method's).
+UAV's subset, label "laug K", "lsamp S"), ``lower_top`` (M: ``--lower-top M``, only
+the M best upper candidates by greedy routes get those routes, label "ltop M"),
+``refine = "pyvrp"`` with ``refine_time`` (seconds, a number or a list: ``dldrl
+solve --refine pyvrp --refine-time S``, label "→ PyVRP S s", the time includes the method's).
 
 A *column* is one method with one setting of every option; a *cell* is one column on
 one (V, N) instance set. Unknown keys, unknown methods, bad V or N and a MILP column
@@ -133,6 +134,7 @@ class MethodEntry:
     augment: int = 1
     lower_augment: int = 1
     lower_samples: int = 0
+    lower_top: int = 0
     refine: str = ""
     refine_time: Any = 1.0
 
@@ -177,7 +179,7 @@ class MethodEntry:
             raise ValueError(f"augment must be an integer >= 1, got {self.augment!r}")
         if self.augment > 1 and self.method not in AUGMENT_METHODS:
             raise ValueError(f"augment applies to {', '.join(sorted(AUGMENT_METHODS))} only")
-        for name, low in (("lower_augment", 1), ("lower_samples", 0)):
+        for name, low in (("lower_augment", 1), ("lower_samples", 0), ("lower_top", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
@@ -190,6 +192,8 @@ class MethodEntry:
                 f"lower_augment must be at most {N_SYMMETRIES} (the symmetries of the square), "
                 f"got {self.lower_augment}"
             )
+        if self.lower_top and self.lower_augment == 1 and not self.lower_samples:
+            raise ValueError("lower_top needs lower_augment > 1 or lower_samples > 0")
         if self.method in MODEL_METHODS and not self.model:
             raise ValueError(
                 f"method {self.method!r} needs model = a checkpoint path or a model URI "
@@ -233,6 +237,8 @@ class MethodEntry:
                 parts.append(f"laug {self.lower_augment}")
             if self.lower_samples and not explicit:
                 parts.append(f"lsamp {self.lower_samples}")
+            if self.lower_top and not explicit:
+                parts.append(f"ltop {self.lower_top}")
             label = f"{base} ({', '.join(parts)})" if parts else base
             if self.polish:
                 label += LOCAL_SEARCH_SUFFIX
@@ -262,6 +268,7 @@ class MethodEntry:
                     augment=self.augment,
                     lower_augment=self.lower_augment,
                     lower_samples=self.lower_samples,
+                    lower_top=self.lower_top,
                     refine_time=refine_time,
                     series=series,
                 )
@@ -292,6 +299,7 @@ class Column:
     augment: int = 1
     lower_augment: int = 1
     lower_samples: int = 0
+    lower_top: int = 0
     refine_time: float | None = None  # None: no refinement
     series: str = ""  # the frontier's line: this entry across its budgets
 
@@ -325,6 +333,8 @@ class Column:
             extra["lower_augment"] = self.lower_augment
         if self.lower_samples:
             extra["lower_samples"] = self.lower_samples
+        if self.lower_top:
+            extra["lower_top"] = self.lower_top
         if self.refine_time is not None:
             extra["refine"] = {"search": "pyvrp", "time": self.refine_time}
         return extra | {
@@ -359,6 +369,7 @@ class Column:
             augment=self.augment,
             lower_augment=self.lower_augment,
             lower_samples=self.lower_samples,
+            lower_top=self.lower_top,
             polish=self.polish,
             refine="pyvrp" if self.refine_time is not None else None,
             refine_time=self.refine_time or 1.0,

@@ -309,6 +309,8 @@ def grid_params(grid: GridConfig, workers: int) -> dict[str, Any]:
             opts.append(f"lower_augment={col.lower_augment}")
         if col.lower_samples:
             opts.append(f"lower_samples={col.lower_samples}")
+        if col.lower_top:
+            opts.append(f"lower_top={col.lower_top}")
         if col.refine_time is not None:
             opts.append(f"refine=pyvrp refine_time={col.refine_time:g}")
         if col.uavs is not None:

@@ -55,6 +55,8 @@ def test_symmetric_copies_refuse_bad_counts(copies):
         ({"augment": 9}, "at most 8"),
         ({"samples": -1}, "lower samples must be an integer >= 0"),
         ({"samples": True}, "lower samples must be an integer >= 0"),
+        ({"augment": 8, "top": -1}, "lower top must be an integer >= 0"),
+        ({"top": 4}, "lower top needs more than one route per subset"),
     ],
 )
 def test_lower_decode_refuses_bad_values(kwargs, message):
@@ -69,6 +71,21 @@ def test_lower_decode_names():
     assert LowerDecode(1, 16).suffix == "-lsampling16"
     # Each copy's greedy route and its samples.
     assert (LowerDecode(8, 4).routes, LowerDecode(8, 4).suffix) == (40, "-laug8-lsampling4")
+    # top picks which candidates get the routes; it does not change how many.
+    assert (LowerDecode(8, 0, 4).routes, LowerDecode(8, 0, 4).suffix) == (8, "-laug8-ltop4")
+
+
+def test_decoding_from_given_embeddings_is_the_plain_decode(models):
+    _, lower = models
+    subs = _subsets(7)
+    with torch.no_grad():
+        emb = lower.encode(subs)
+        plain = lower(subs, "greedy")
+        given = lower(subs, "greedy", embeddings=emb)
+        with pytest.raises(ValueError, match="do not fit a batch"):
+            lower(subs, "greedy", embeddings=emb[1:])
+    assert torch.equal(plain.cost, given.cost)
+    assert torch.equal(plain.actions, given.actions)
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -191,3 +208,49 @@ def test_ranking_uses_the_best_routes(models):
         **kw,
     )
     assert all(b.objective >= p.objective for b, p in zip(better, plain, strict=True))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_top_candidates_only_improve_on_the_greedy_ranking(models, seed):
+    """Re-routing the M best candidates by greedy routes: never below the best under
+    greedy routes, never above re-routing all of them, and M >= candidates is all."""
+    upper, lower = models
+    insts = generate_instances(30, 3, 4, 20 + seed, max_distance=1.5)
+    kw = {"samples": 6, "precision": "fp32", "augment": 2}
+
+    def solve(decode: LowerDecode) -> list:
+        gen = torch.Generator().manual_seed(seed)
+        return solve_dldrl(
+            upper, lower, insts, "sampling", generator=gen, lower_decode=decode, **kw
+        )
+
+    plain, top2, every = solve(GREEDY_ROUTES), solve(LowerDecode(8, 0, 2)), solve(LowerDecode(8))
+    beyond = solve(LowerDecode(8, 0, 12))  # 2 copies x 6 samples: every candidate
+    results = check_all(insts, top2)
+    assert all(r.feasible for r in results), [r.errors for r in results if not r.feasible]
+    assert {s.method for s in top2} == {"dl-drl-sampling6-aug2-laug8-ltop2"}
+    for p, t, e, b in zip(plain, top2, every, beyond, strict=True):
+        assert p.objective <= t.objective <= e.objective
+        assert (b.routes, b.objective) == (e.routes, e.objective)
+
+
+def test_top_candidates_beyond_eight_copies_are_checked(models, solver_instances):
+    """Copies beyond 8 have their own task orders: each re-routed candidate maps back
+    through its own copy's order."""
+    upper, lower = models
+    insts = solver_instances(3)
+    sols = solve_dldrl(
+        upper,
+        lower,
+        insts,
+        "sampling",
+        samples=2,
+        generator=torch.Generator().manual_seed(1),
+        augment=11,
+        precision="fp32",
+        lower_decode=LowerDecode(4, 1, 3),
+    )
+    results = check_all(insts, sols)
+    assert all(r.feasible for r in results), [r.errors for r in results if not r.feasible]
+    for s, r in zip(sols, results, strict=True):
+        assert r.objective == pytest.approx(s.objective)

@@ -17,6 +17,7 @@ import pytest
 import torch
 from mlflow import MlflowClient
 
+from models.adapter import LowerDecode
 from models.configs import from_dict, to_dict
 from models.lower.attention_model import AttentionModel
 from models.problem.checker import check_all
@@ -209,6 +210,11 @@ def test_solve_with_lower_copies_and_samples_from_the_command_line(checkpoints, 
         ("greedy", []),
         ("laug", ["--lower-augment", "8"]),
         ("lsamp", ["--lower-augment", "2", "--lower-samples", "3", "--augment", "2"]),
+        ("sampling", ["--decode", "sampling", "--samples", "6"]),
+        (
+            "ltop",
+            ["--decode", "sampling", "--samples", "6", "--lower-augment", "8", "--lower-top", "2"],
+        ),
     ):
         out = tmp_path / f"{name}.json"
         code, _, err = _run([*base, *extra, "--out", str(out)])
@@ -217,10 +223,14 @@ def test_solve_with_lower_copies_and_samples_from_the_command_line(checkpoints, 
         assert all(r.feasible for r in check_all(insts, got[name]))
     assert {s.method for s in got["laug"]} == {"dl-drl-laug8"}
     assert {s.method for s in got["lsamp"]} == {"dl-drl-aug2-laug2-lsampling3"}
+    assert {s.method for s in got["ltop"]} == {"dl-drl-sampling6-laug8-ltop2"}
     for g, a in zip(got["greedy"], got["laug"], strict=True):
+        assert g.objective <= a.objective
+    for g, a in zip(got["sampling"], got["ltop"], strict=True):  # the same allocations
         assert g.objective <= a.objective
     for extra, message in (
         (["--lower-augment", "9"], "lower_augment must be at most 8"),
+        (["--lower-top", "2"], "lower_top needs lower_augment > 1 or lower_samples > 0"),
         (["--lower-samples", "-1"], "--lower-samples: must be >= 0"),
     ):
         code, _, err = _run([*base, *extra, "--out", str(tmp_path / "bad.json")])
@@ -230,7 +240,9 @@ def test_solve_with_lower_copies_and_samples_from_the_command_line(checkpoints, 
     ortools = ["solve", str(inst), "--method", "ortools", "--lower-samples", "2"]
     code, _, err = _run([*ortools, "--out", str(tmp_path / "bad.json")])
     assert code == 2
-    assert "lower_augment and lower_samples apply to dl-drl, dl-drl-i, not ortools" in err
+    assert (
+        "lower_augment, lower_samples and lower_top apply to dl-drl, dl-drl-i, not ortools" in err
+    )
     assert not (tmp_path / "bad.json").exists()
 
 
@@ -457,6 +469,7 @@ def test_refine_columns_expand_per_budget_and_never_lose_a_task(checkpoints, tmp
         ("augment = 8", "augment applies to am, dl-drl, dl-drl-i only"),
         ("lower_augment = 8", "lower_augment applies to dl-drl, dl-drl-i only"),
         ("lower_samples = -1", "lower_samples must be an integer >= 0"),
+        ("lower_top = 2", "lower_top applies to dl-drl, dl-drl-i only"),
     ],
 )
 def test_bad_search_keys_name_the_entry(tmp_path, body, message):
@@ -476,16 +489,17 @@ def test_lower_decode_keys_label_cache_and_solve_a_column(tmp_path):
     grid = tmp_path / "grid.toml"
     grid.write_text(
         "tasks = [10]\n[[methods]]\nmethod = 'dl-drl'\nmodel = 'm.pt'\n"
-        "lower_augment = 8\nlower_samples = 4\n"
+        "lower_augment = 8\nlower_samples = 4\nlower_top = 3\n"
         "[[methods]]\nmethod = 'dl-drl'\nmodel = 'm.pt'\n",
         encoding="utf-8",
     )
     lowered, plain = load_grid(grid).columns
-    assert lowered.label == "DL-DRL (Greedy, laug 8, lsamp 4)"
+    assert lowered.label == "DL-DRL (Greedy, laug 8, lsamp 4, ltop 3)"
     assert lowered.id != plain.id
     settings = lowered.settings(4, 10, "cpu")
     assert (settings["lower_augment"], settings["lower_samples"]) == (8, 4)
+    assert settings["lower_top"] == 3
     # A plain column's cache key is what it was before these keys existed.
     assert "lower_augment" not in plain.settings(4, 10, "cpu")
     options = lowered.options(4, 10, "cpu")
-    assert (options.lower_decode.augment, options.lower_decode.samples) == (8, 4)
+    assert options.lower_decode == LowerDecode(8, 4, 3)
