@@ -19,9 +19,10 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(VENV)/bin/dldrl demo
 
-# pytest exits 5 when it collects no tests; that is not a failure.
+# pytest exits 5 when it collects no tests; that is not a failure. The slowest
+# tests are listed so that CI's time (kept under 20 minutes) has its culprits named.
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q; rc=$$?; if [ $$rc -eq 5 ]; then exit 0; fi; exit $$rc
+	$(VENV)/bin/python -m pytest -q --durations=15; rc=$$?; if [ $$rc -eq 5 ]; then exit 0; fi; exit $$rc
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check . && $(VENV)/bin/mypy models pipeline storage classical workers benchmarks
