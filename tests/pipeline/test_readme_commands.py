@@ -73,6 +73,9 @@ def test_learned_search_and_lower_decode_blocks_run_as_written(
     lowered = load_solutions(clone_dir / "u4n200-laug8.json")
     assert all(r.feasible for r in check_all(insts, lowered))
     assert {s.method for s in lowered} == {"dl-drl-aug8-laug8"}
+    top = load_solutions(clone_dir / "u4n200-ltop2.json")
+    assert all(r.feasible for r in check_all(insts, top))
+    assert {s.method for s in top} == {"dl-drl-aug8-laug8-lsampling4-ltop2"}
 
 
 @pytest.mark.distributed
