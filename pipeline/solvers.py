@@ -155,7 +155,7 @@ class SolveOptions:
                 f"lower_augment must be at most {N_SYMMETRIES} (the symmetries of the square), "
                 f"got {self.lower_augment}"
             )
-        routes = self.lower_augment * (1 + self.lower_samples)
+        routes = LowerDecode(self.lower_augment, self.lower_samples).routes
         if (routes > 1 or self.lower_top) and self.method not in LOWER_DECODE_METHODS:
             raise InputError(
                 f"lower_augment, lower_samples and lower_top apply to "

@@ -170,23 +170,36 @@ def test_solver_with_lower_copies_is_checked_and_never_worse_than_greedy(
         assert s.method == "dl-drl-laug8"
 
 
-def test_solver_with_every_kind_of_copy_and_sample_is_checked(models, solver_instances):
+@pytest.mark.parametrize(
+    ("seed", "draw", "samples", "augment", "decode", "method"),
+    [
+        (9, 0, 3, 10, LowerDecode(4, 3), "dl-drl-sampling3-aug10-laug4-lsampling3"),
+        # Copies beyond 8 have their own task orders: each candidate re-routed by
+        # ``top`` maps back through its own copy's order.
+        (3, 1, 2, 11, LowerDecode(4, 1, 3), "dl-drl-sampling2-aug11-laug4-lsampling1-ltop3"),
+    ],
+)
+def test_solver_with_every_kind_of_copy_and_sample_is_checked(
+    models, solver_instances, seed, draw, samples, augment, decode, method
+):
     upper, lower = models
-    insts = solver_instances(9)
+    insts = solver_instances(seed)
     sols = solve_dldrl(
         upper,
         lower,
         insts,
         "sampling",
-        samples=3,
-        generator=torch.Generator().manual_seed(0),
-        augment=10,
+        samples=samples,
+        generator=torch.Generator().manual_seed(draw),
+        augment=augment,
         precision="fp32",
-        lower_decode=LowerDecode(4, 3),
+        lower_decode=decode,
     )
     results = check_all(insts, sols)
     assert all(r.feasible for r in results), [r.errors for r in results if not r.feasible]
-    assert {s.method for s in sols} == {"dl-drl-sampling3-aug10-laug4-lsampling3"}
+    assert {s.method for s in sols} == {method}
+    for s, r in zip(sols, results, strict=True):
+        assert r.objective == pytest.approx(s.objective)
 
 
 def test_ranking_uses_the_best_routes(models):
@@ -232,25 +245,3 @@ def test_top_candidates_only_improve_on_the_greedy_ranking(models, seed):
     for p, t, e, b in zip(plain, top2, every, beyond, strict=True):
         assert p.objective <= t.objective <= e.objective
         assert (b.routes, b.objective) == (e.routes, e.objective)
-
-
-def test_top_candidates_beyond_eight_copies_are_checked(models, solver_instances):
-    """Copies beyond 8 have their own task orders: each re-routed candidate maps back
-    through its own copy's order."""
-    upper, lower = models
-    insts = solver_instances(3)
-    sols = solve_dldrl(
-        upper,
-        lower,
-        insts,
-        "sampling",
-        samples=2,
-        generator=torch.Generator().manual_seed(1),
-        augment=11,
-        precision="fp32",
-        lower_decode=LowerDecode(4, 1, 3),
-    )
-    results = check_all(insts, sols)
-    assert all(r.feasible for r in results), [r.errors for r in results if not r.feasible]
-    for s, r in zip(sols, results, strict=True):
-        assert r.objective == pytest.approx(s.objective)
