@@ -36,7 +36,12 @@ from typing import Any
 
 if __package__ in (None, ""):  # run as a script: make the project importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+if __name__ == "__main__":  # before torch loads: an allocator is chosen at exec
+    from models.allocator import reexec_with_jemalloc
 
+    reexec_with_jemalloc()
+
+from models import allocator
 from models.configs import from_dict, load_config
 from models.errors import InputError
 from pipeline.config import ITSRunConfig, resumed_config
@@ -253,6 +258,7 @@ def shutdown_within(seconds: float) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     try:
+        allocator.choice()  # the actors' DLDRL_ALLOCATOR: refused here, not in an actor
         config, store, run_id = load_run(args, args.store)
         tracking = resolve_tracking(args.tracking_uri, config)
         if _already_finished(store, run_id, config):

@@ -22,6 +22,7 @@ from typing import Any, Literal
 import ray
 import torch
 
+from models import allocator
 from models.lower.dataset import OnDevice, SubproblemDataset
 from models.training.config import TrainingSetup
 from models.training.layers import LowerLayer, UpperLayer, build_models
@@ -123,6 +124,7 @@ class Learner:
             "node_id": ray.get_runtime_context().get_node_id(),
             "cuda_visible_devices": os.environ.get("CUDA_VISIBLE_DEVICES", ""),
             "gpu_ids": [str(g) for g in ray.get_gpu_ids()],
+            "allocator": allocator.active(),
         }
 
     def _upper(self) -> UpperLayer:

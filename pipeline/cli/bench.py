@@ -17,6 +17,7 @@ import json
 
 import torch
 
+from models import allocator
 from models.training.config import require_device
 from models.training.step_speed import LAYERS, compare_steps
 from pipeline.cli.argtypes import int_at_least
@@ -65,13 +66,14 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     result = compare_steps(args.layer, args.tasks, args.uavs, args.batch, args.steps, args.device)
+    result["allocator"] = allocator.active()  # both steps ran under it (one process)
     if args.json:
         print(json.dumps(result), flush=True)
         return 0
     unit = "instances" if args.layer == "upper" else "subsets"
     print(
         f"{args.layer} training, U{args.uavs}-N{args.tasks}, batch {args.batch}, "
-        f"{args.device}, {result['threads']} threads"
+        f"{args.device}, {result['threads']} threads, {result['allocator']} malloc"
     )
     print(
         f"  fast step ({'bf16' if result['bf16'] else 'fp32'}): "

@@ -16,6 +16,7 @@ import sys
 from collections.abc import Callable, Sequence
 from types import ModuleType
 
+from models import allocator
 from models.errors import InputError
 
 COMMANDS = [
@@ -68,6 +69,10 @@ def _error(message: str) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status instead of exiting."""
+    try:
+        allocator.choice()
+    except InputError as exc:
+        return _error(str(exc))
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -87,5 +92,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130  # the shell's convention for SIGINT
 
 
-if __name__ == "__main__":
+def console() -> None:
+    """The ``dldrl`` command: under jemalloc where it is at hand (the process
+    re-executes itself once, :mod:`models.allocator`), then :func:`main`."""
+    allocator.reexec_with_jemalloc()
     raise SystemExit(main())
+
+
+if __name__ == "__main__":
+    console()

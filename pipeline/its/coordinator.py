@@ -40,6 +40,7 @@ from typing import Any
 import ray
 from ray.exceptions import GetTimeoutError, RayActorError
 
+from models.allocator import with_jemalloc
 from models.configs import from_dict, to_dict
 from models.training.its_schedule import Step, its_schedule
 from models.training.lower_data import ShardSpec
@@ -153,7 +154,7 @@ class ITSController:
         opts: dict[str, Any] = {"num_cpus": pc.learner_cpus, "num_gpus": pc.learner_gpus}
         if pc.learner_resource:
             opts["resources"] = {pc.learner_resource: 0.001}
-        return opts
+        return with_jemalloc(opts)
 
     def _start_learners(self, layer: str) -> list[Any]:
         """Create (or recreate) the replicas of ``layer`` and load its checkpoint."""
@@ -193,7 +194,7 @@ class ITSController:
         opts: dict[str, Any] = {"num_cpus": 1}
         if pc.rollout_resource:
             opts["resources"] = {pc.rollout_resource: 0.001}
-        worker = RolloutWorker.options(**opts).remote(  # type: ignore[attr-defined]
+        worker = RolloutWorker.options(**with_jemalloc(opts)).remote(  # type: ignore[attr-defined]
             f"{self.run_id}-w{slot}-r{self.restarts['rollout']}",
             self.config.upper_model,
             self.data,

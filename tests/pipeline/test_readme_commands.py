@@ -17,8 +17,9 @@ from pathlib import Path
 
 import pytest
 
+from models import allocator
 from models.problem.checker import check_all
-from models.problem.io import load_instances, load_solutions
+from models.problem.io import instance_to_dict, load_instances, load_solutions
 from pipeline.cli.main import main as dldrl
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -98,12 +99,55 @@ def test_ray_cluster_block_runs_as_written(tracking_uri: str, tmp_path: Path) ->
         ["bash", "-c", full], cwd=ROOT, env=env, capture_output=True, text=True, timeout=900
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert "joined the Ray cluster" in proc.stdout
+    assert "joined the Ray cluster" in proc.stdout  # not an embedded one
+    assert "finished at step 24/24" in proc.stdout
     runs = list((store / "runs").iterdir())
     assert len(runs) == 1
     progress = json.loads((runs[0] / "progress.json").read_text())
     assert progress["status"] == "finished"
-    assert progress["cursor"] == progress["total_steps"]
+    assert progress["cursor"] == progress["total_steps"] == 24
+    # The job's MLflow run and registered model (this is CI's one tiny ITS job).
+    check_tiny_run_tracked_and_registered(progress["tracking_run_id"], tracking_uri, tmp_path)
+
+
+def check_tiny_run_tracked_and_registered(run_id: str, tracking_uri: str, tmp_path: Path) -> None:
+    """The tiny config's MLflow run (params, one metric per epoch, the figures) and
+    its registered model, pulled by alias: by ``dldrl solve`` and by pyfunc."""
+    import mlflow.pyfunc
+    from mlflow import MlflowClient
+
+    from pipeline.tracking.registry import _global_uris
+
+    client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
+    run = client.get_run(run_id)
+    assert run.info.status == "FINISHED"
+    assert run.data.params["problem.n_uavs"] == "4"
+    assert len(client.get_metric_history(run_id, "upper/objective")) == 6  # upper epochs
+    lower = client.get_metric_history(run_id, "lower/objective")
+    assert len(lower) == 3 + 2 + 2 + 1 + 1  # pretraining, two intensive pairs, alternate
+    figures = {f.path for f in client.list_artifacts(run_id, "figures")}
+    assert figures == {"figures/learning_curves.png", "figures/routes.png"}
+    mv = client.get_model_version_by_alias("dldrl-u4-n20", "champion")
+    assert mv.tags["n_uavs"] == "4"
+    assert mv.run_id == run_id
+
+    inst_path, sol_path = tmp_path / "inst.json", tmp_path / "sol.json"
+    argv = ["generate", "--tasks", "20", "--uavs", "4", "--count", "8", "--seed", "5",
+            "--out", str(inst_path)]  # fmt: skip
+    assert dldrl(argv) == 0
+    argv = ["solve", str(inst_path), "--method", "dl-drl", "--model",
+            "models:/dldrl-u4-n20@champion", "--tracking-uri", tracking_uri,
+            "--out", str(sol_path)]  # fmt: skip
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("DLDRL_HOME", str(tmp_path / "home"))
+        assert dldrl(argv) == 0
+    instances, solutions = load_instances(inst_path), load_solutions(sol_path)
+    assert all(r.feasible for r in check_all(instances, solutions))
+    assert sum(s.objective for s in solutions) / len(solutions) > 8  # > a quarter of tasks
+    with _global_uris(tracking_uri):  # restored after: later tests keep their defaults
+        model = mlflow.pyfunc.load_model("models:/dldrl-u4-n20@champion")
+        out = model.predict([instance_to_dict(instances[0])])
+    assert out[0]["routes"] == [[int(t) for t in r] for r in solutions[0].routes]
 
 
 def test_bench_block_runs_as_written(clone_dir: Path) -> None:
@@ -117,6 +161,8 @@ def test_bench_block_runs_as_written(clone_dir: Path) -> None:
         result = json.loads(proc.stdout.strip().splitlines()[-1])
         assert result["layer"] == layer
         assert {"fast_inst_per_s", "reference_inst_per_s", "threads", "bf16"} <= set(result)
+        if allocator.choice() == "jemalloc" and allocator.jemalloc_path() is not None:
+            assert result["allocator"] == "jemalloc"  # the command re-executed itself
 
 
 @pytest.mark.slow

@@ -1,6 +1,8 @@
-"""End to end: ``ray start --head`` on 127.0.0.1, ``ray job submit`` of the tiny ITS
-config, then the MLflow run, its artifacts and the registered model, pulled by
-alias and solving instances that the checker accepts."""
+"""End to end on a real head node (``ray start --head`` on 127.0.0.1, own ports):
+``ray job submit`` of a run on a user's Zarr set, stopped part-way and resumed from
+its shards by a second job. The tiny config's job, its MLflow run and its registered
+model are checked by the README's ray-cluster block
+(``tests/pipeline/test_readme_commands.py``), so CI runs that job once."""
 
 from __future__ import annotations
 
@@ -17,8 +19,6 @@ import pyarrow.parquet as pq
 import pytest
 from mlflow import MlflowClient
 
-from models.problem.checker import check_solution
-from models.problem.io import instance_to_dict, load_instances, load_solutions
 from pipeline.cli.main import main as dldrl
 from storage.instance_source import open_reader
 
@@ -125,89 +125,6 @@ def _submit(address: str, env: dict[str, str], *args: str) -> subprocess.Complet
         text=True,
         timeout=900,
     )
-
-
-def test_ray_job_submit_trains_tracks_and_registers(ray_head, tracking_uri, tmp_path):
-    address, env = ray_head
-    store = tmp_path / "store"
-    job = _submit(address, env, "--config", TINY, "--store", str(store),
-                  "--tracking-uri", tracking_uri, "--run-id", "tiny-job")  # fmt: skip
-    assert job.returncode == 0, job.stdout[-3000:] + job.stderr[-3000:]
-    assert "joined the Ray cluster" in job.stdout  # not an embedded one
-    assert "tiny-job: finished at step 24/24" in job.stdout
-
-    progress = json.loads((store / "runs" / "tiny-job" / "progress.json").read_text())
-    assert progress["status"] == "finished"
-    assert progress["cursor"] == progress["total_steps"] == 24
-    client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
-    run = client.get_run(progress["tracking_run_id"])
-    assert run.info.status == "FINISHED"
-    assert run.data.params["problem.n_uavs"] == "4"
-    upper_cost = client.get_metric_history(run.info.run_id, "upper/objective")
-    assert len(upper_cost) == 6  # one per upper epoch
-    lower_cost = client.get_metric_history(run.info.run_id, "lower/objective")
-    assert len(lower_cost) == 3 + 2 + 2 + 1 + 1  # pretraining, two intensive pairs, alternate
-    figures = {f.path for f in client.list_artifacts(run.info.run_id, "figures")}
-    assert figures == {"figures/learning_curves.png", "figures/routes.png"}
-
-    mv = client.get_model_version_by_alias("dldrl-u4-n20", "champion")
-    assert mv.tags["n_uavs"] == "4"
-    assert mv.run_id == run.info.run_id
-
-    inst_path, sol_path = tmp_path / "inst.json", tmp_path / "sol.json"
-    assert (
-        dldrl(
-            [
-                "generate",
-                "--tasks",
-                "20",
-                "--uavs",
-                "4",
-                "--count",
-                "8",
-                "--seed",
-                "5",
-                "--out",
-                str(inst_path),
-            ]
-        )
-        == 0
-    )
-    home = {"DLDRL_HOME": str(tmp_path / "home")}
-    os.environ.update(home)
-    try:
-        assert (
-            dldrl(
-                [
-                    "solve",
-                    str(inst_path),
-                    "--method",
-                    "dl-drl",
-                    "--model",
-                    "models:/dldrl-u4-n20@champion",
-                    "--tracking-uri",
-                    tracking_uri,
-                    "--out",
-                    str(sol_path),
-                ]
-            )
-            == 0
-        )
-    finally:
-        os.environ.pop("DLDRL_HOME")
-    instances, solutions = load_instances(inst_path), load_solutions(sol_path)
-    for inst, sol in zip(instances, solutions, strict=True):
-        assert check_solution(inst, sol).feasible
-    assert sum(s.objective for s in solutions) / len(solutions) > 8  # > a quarter of tasks
-
-    import mlflow.pyfunc
-
-    from pipeline.tracking.registry import _global_uris
-
-    with _global_uris(tracking_uri):  # restored after: later tests keep their defaults
-        model = mlflow.pyfunc.load_model("models:/dldrl-u4-n20@champion")
-        out = model.predict([instance_to_dict(instances[0])])
-    assert out[0]["routes"] == [[int(t) for t in r] for r in solutions[0].routes]
 
 
 def test_ray_job_submit_trains_on_a_zarr_set_and_resumes(ray_head, tracking_uri, tmp_path):

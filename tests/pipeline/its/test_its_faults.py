@@ -18,6 +18,7 @@ import ray
 import torch
 from ray.cluster_utils import Cluster
 
+from models import allocator
 from models.configs import from_dict, to_dict
 from models.training.its_schedule import its_schedule
 from pipeline.config import ITSRunConfig
@@ -136,6 +137,10 @@ def test_losing_the_learner_node_restarts_the_learners_from_their_checkpoints(
     learner_node = cluster.list_all_nodes()[1]
     placed = {p["node_id"] for ps in ctl.placements().values() for p in ps}
     assert placed == {learner_node.node_id}
+    # This process has glibc's malloc, so the learners get jemalloc from their
+    # runtime_env (models/allocator.py), as on a cluster from `ray start`.
+    expected = "jemalloc" if allocator.preload_env_vars() else allocator.active()
+    assert {p["allocator"] for ps in ctl.placements().values() for p in ps} == {expected}
     cluster.remove_node(learner_node)
     cluster.add_node(node_ip_address="127.0.0.1", num_cpus=1, resources={"learner": 1})
     progress = ctl.run()
