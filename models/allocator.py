@@ -6,7 +6,7 @@ N = 200 are hundreds of such blocks ([B, V, N, d] alone is 157 MB at U6, B = 256
 so every step faults in and zeroes its memory again: on the 2-core machine the
 U6-N200 learner took ~50 000 page faults a second and spent ~17 % of its CPU time
 in the kernel. jemalloc, told never to purge (:data:`KEEP`), keeps freed pages for
-reuse: 5-7x fewer page faults and 1.3-1.9x the training step's speed there
+reuse: 5-7x fewer page faults and 1.3-1.7x the training step's speed there
 (docs/BENCHMARKS.md, "jemalloc"). Ray ships a build of it
 (``ray/core/libjemalloc.so``), so nothing is installed. The price is memory: a
 process keeps its peak.
@@ -15,7 +15,7 @@ An allocator can only be chosen before a process starts, so the entry points
 (``dldrl`` and ``pipeline/run_its.py``) re-execute themselves once with
 ``LD_PRELOAD`` set (:func:`reexec_with_jemalloc`); the processes they start, an
 embedded Ray's workers included, inherit it, and the ITS actors get it through their
-``runtime_env`` (:func:`preload_env_vars`). ``DLDRL_ALLOCATOR=system`` keeps glibc's
+``runtime_env`` (:func:`with_jemalloc`). ``DLDRL_ALLOCATOR=system`` keeps glibc's
 malloc. Only Linux is touched, and only when the library exists.
 
 Stdlib only (and the project's error type): this runs before torch is imported.

@@ -26,7 +26,6 @@ pytestmark = pytest.mark.distributed
 
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
-TINY = "configs/its_u4_n20_tiny.toml"
 
 
 def _free_port() -> int:
