@@ -19,10 +19,17 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(VENV)/bin/dldrl demo
 
-# pytest exits 5 when it collects no tests; that is not a failure. The slowest
-# tests are listed so that CI's time (kept under 20 minutes) has its culprits named.
+# pytest exits 5 when it collects no tests; that is not a failure. Two workers
+# (pytest-xdist, whole files per worker so that module fixtures start once) fill the
+# two cores that single-threaded tests and Ray start-ups leave half idle; the tests
+# marked `exclusive` stop every Ray on the machine, so they run alone afterwards.
+# The slowest tests are listed so that CI's time (kept under 20 minutes) has its
+# culprits named.
+PYTEST := $(VENV)/bin/python -m pytest -q
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q --durations=15; rc=$$?; if [ $$rc -eq 5 ]; then exit 0; fi; exit $$rc
+	rc1=0; $(PYTEST) -n 2 --dist loadfile -m "not exclusive" --durations=15 || rc1=$$?; \
+	rc2=0; $(PYTEST) -m exclusive --durations=3 || rc2=$$?; \
+	for rc in $$rc1 $$rc2; do if [ $$rc -ne 0 ] && [ $$rc -ne 5 ]; then exit $$rc; fi; done
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check . && $(VENV)/bin/mypy models pipeline storage classical workers benchmarks

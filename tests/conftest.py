@@ -4,14 +4,30 @@ from __future__ import annotations
 
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 # Every Ray process of the tests stays on 127.0.0.1. Ray rewrites a 127.0.0.1
 # *address to connect to* into this host's outward IP unless "clusters" are off
 # (its flag for single-machine use); set before anything imports ray.
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+
+# Under pytest-xdist (`make test` runs two workers) each worker keeps its Ray files,
+# `ray_current_cluster` included, in its own temp root: otherwise a command that
+# looks for a running cluster (run_its.py's default `--address auto`, `dldrl demo`)
+# would join the other worker's embedded Ray.
+if "PYTEST_XDIST_WORKER" in os.environ:
+    _ray_root = Path(tempfile.gettempdir()) / f"dldrl-{os.environ['PYTEST_XDIST_WORKER']}"
+    _ray_root.mkdir(exist_ok=True)
+    os.environ["RAY_TMPDIR"] = str(_ray_root)
+
+# Hypothesis' per-example deadline is a timed assertion, which the suite never
+# makes (speed is a benchmark figure); two workers on two cores would trip it.
+settings.register_profile("dldrl", deadline=None)
+settings.load_profile("dldrl")
 
 
 @pytest.fixture(scope="session")
@@ -47,3 +63,32 @@ def local_ray():
     )
     yield
     ray.shutdown()
+
+
+# The heaviest files (Ray runs end to end, README blocks that train), heaviest
+# first. `make test` hands whole files to its two workers in collection order, so
+# starting with these leaves the light files to fill the end, rather than one
+# worker finishing a long Ray test while the other sits idle.
+HEAVY_FIRST = (
+    "tests/pipeline/test_run_its_resume.py",
+    "tests/pipeline/its/test_its_faults.py",
+    "tests/pipeline/test_readme_commands.py",
+    "tests/pipeline/test_run_its_job.py",
+    "tests/pipeline/its/test_instance_set_its.py",
+    "tests/pipeline/its/test_local_its.py",
+    "tests/pipeline/its/test_mission_its.py",
+    "tests/pipeline/its/test_backends_agree.py",
+    "tests/pipeline/cli/test_demo.py",
+    "tests/benchmarks/test_device_check.py",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    root = Path(str(config.rootpath))
+    rank = {path: i for i, path in enumerate(HEAVY_FIRST)}
+
+    def weight(item: pytest.Item) -> int:
+        rel = Path(str(item.path)).relative_to(root).as_posix()
+        return rank.get(rel, len(HEAVY_FIRST))
+
+    items.sort(key=weight)  # stable: within a file, and among the rest, order is kept

@@ -81,6 +81,7 @@ def test_learned_search_and_lower_decode_blocks_run_as_written(
 
 @pytest.mark.distributed
 @pytest.mark.slow
+@pytest.mark.exclusive
 def test_ray_cluster_block_runs_as_written(tracking_uri: str, tmp_path: Path) -> None:
     """The local-cluster block, literally, from the repository root; only the
     placeholder paths are filled in. It starts (and stops) Ray on its default ports."""
