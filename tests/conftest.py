@@ -63,32 +63,3 @@ def local_ray():
     )
     yield
     ray.shutdown()
-
-
-# The heaviest files (Ray runs end to end, README blocks that train), heaviest
-# first. `make test` hands whole files to its two workers in collection order, so
-# starting with these leaves the light files to fill the end, rather than one
-# worker finishing a long Ray test while the other sits idle.
-HEAVY_FIRST = (
-    "tests/pipeline/test_run_its_resume.py",
-    "tests/pipeline/its/test_its_faults.py",
-    "tests/pipeline/test_readme_commands.py",
-    "tests/pipeline/test_run_its_job.py",
-    "tests/pipeline/its/test_instance_set_its.py",
-    "tests/pipeline/its/test_local_its.py",
-    "tests/pipeline/its/test_mission_its.py",
-    "tests/pipeline/its/test_backends_agree.py",
-    "tests/pipeline/cli/test_demo.py",
-    "tests/benchmarks/test_device_check.py",
-)
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    root = Path(str(config.rootpath))
-    rank = {path: i for i, path in enumerate(HEAVY_FIRST)}
-
-    def weight(item: pytest.Item) -> int:
-        rel = Path(str(item.path)).relative_to(root).as_posix()
-        return rank.get(rel, len(HEAVY_FIRST))
-
-    items.sort(key=weight)  # stable: within a file, and among the rest, order is kept
