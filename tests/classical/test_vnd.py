@@ -30,7 +30,7 @@ def _brute_force(depot, tasks, prizes, d_max) -> float:
     return best
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150)
 @given(
     seed=st.integers(0, 2**31 - 1),
     n=st.integers(0, 25),

@@ -277,7 +277,7 @@ configs = st.builds(
 )
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=30)
 @given(cfg=configs)
 def test_to_dict_from_dict_and_pickle_round_trips(cfg: PretrainConfig) -> None:
     assert from_dict(PretrainConfig, to_dict(cfg)) == cfg

@@ -128,7 +128,7 @@ def test_round_trip_of_an_adapter_batch_in_both_layouts() -> None:
     torch.testing.assert_close(again.max_length, compact.max_length)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40)
 @given(
     sizes=st.lists(st.integers(0, 6), max_size=12),
     seed=st.integers(0, 2**16),

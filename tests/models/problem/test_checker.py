@@ -241,7 +241,7 @@ def _solution(inst: Instance, routes: list[list[int]]) -> Solution:
     return Solution(inst.name, "prop", tuple(map(tuple, routes)), objective, lengths)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150)
 @given(instance_and_routes())
 def test_property_objective_is_sum_of_visited_prizes(
     case: tuple[Instance, list[list[int]]],
@@ -256,7 +256,7 @@ def test_property_objective_is_sum_of_visited_prizes(
     assert result.objective == pytest.approx(math.fsum(per_route))
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100)
 @given(instance_and_routes(), st.randoms(use_true_random=False))
 def test_property_permuting_a_route_keeps_objective(
     case: tuple[Instance, list[list[int]]], rnd: object
@@ -273,7 +273,7 @@ def test_property_permuting_a_route_keeps_objective(
     assert reversed_lengths == pytest.approx(a.route_lengths, rel=1e-12, abs=1e-9)
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100)
 @given(instance_and_routes())
 def test_property_route_length_matches_vectorised_numpy(
     case: tuple[Instance, list[list[int]]],
@@ -289,7 +289,7 @@ def test_property_route_length_matches_vectorised_numpy(
             assert route_length(inst.depot, inst.tasks, r) >= 2 * far - 1e-9
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100)
 @given(instance_and_routes(), st.data())
 def test_property_repeating_any_visit_is_caught(
     case: tuple[Instance, list[list[int]]], data: st.DataObject

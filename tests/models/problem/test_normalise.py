@@ -65,7 +65,7 @@ def real_instances(draw: st.DrawFn) -> tuple[Instance, list[int]]:
     return Instance(pts[0], pts[1:], 2, d, name="r"), list(route)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150)
 @given(real_instances())
 def test_property_one_factor_scales_every_length(case: tuple[Instance, list[int]]) -> None:
     inst, route = case
