@@ -74,9 +74,10 @@ class _Subsets:
         return self._batch.index(torch.as_tensor(idx, device=self._batch.coords.device))
 
 
-def _trainer(
+def step_trainer(
     layer: Layer, n_tasks: int, n_uavs: int, batch: int, precision: str, device: str
 ) -> tuple[ReinforceTrainer[Any], Any]:
+    """A fresh seed-0 trainer of ``layer`` and the ``batch`` instances one step trains on."""
     torch.manual_seed(0)
     lower = AttentionModel().to(device)
     if layer == "upper":
@@ -115,7 +116,7 @@ def measure_step(
             raise ValueError(f"{name} must be >= 1, got {value}")
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
-    trainer, data = _trainer(layer, n_tasks, n_uavs, batch, precision, device)
+    trainer, data = step_trainer(layer, n_tasks, n_uavs, batch, precision, device)
     trainer.policy.train()
     idx = np.arange(len(data))
     trainer._step(data, idx, None)  # warm-up: allocator, autocast caches
