@@ -66,7 +66,8 @@ def test_the_script_prints_one_line_per_layer_and_nothing_else() -> None:
     assert [r["layer"] for r in lines] == ["upper", "lower"]
     for r in lines:
         assert r["gflop_per_instance"] > 0
-        assert r["achieved_gflops"] > 0 and r["bound_inst_per_s"] > 0
+        assert r["achieved_gflops"] > 0
+        assert r["bound_inst_per_s"] > 0
         assert 0.9 < sum(r["flop_share"].values()) <= 1.0 + 1e-6
         assert len(r["top_self_cpu"]) == 3
         assert all(0 <= op["share"] <= 1 for op in r["top_self_cpu"])
