@@ -6,7 +6,8 @@ For each layer, one :meth:`ReinforceTrainer._step` of ``dldrl bench train``'s se
 * its floating-point work, by ``torch.utils.flop_counter.FlopCounterMode`` (the
   matrix products and attention, forward and backward: the ops that dominate the
   count; element-wise ops are not counted, so the figure is a lower bound);
-* its time, as ``dldrl bench train`` measures it (mean of ``--steps`` after a warm-up);
+* its time, by ``dldrl bench train``'s own ``measure_step`` (mean of ``--steps`` after a
+  warm-up, on a fresh trainer of the same set-up);
 * where the time goes, by ``torch.profiler`` (self CPU time per op, top ``--top``).
 
 The machine's own rate is a square fp32 matmul (``--gemm`` wide) and one of the
@@ -33,7 +34,7 @@ import torch
 from torch.profiler import ProfilerActivity, profile
 from torch.utils.flop_counter import FlopCounterMode, sdpa_backward_flop_count, sdpa_flop_count
 
-from models.training.step_speed import LAYERS, Layer, step_trainer
+from models.training.step_speed import LAYERS, Layer, measure_step, step_trainer
 
 
 def matmul_gflops(m: int, k: int, n: int, reps: int = 10) -> float:
@@ -89,10 +90,7 @@ def step_profile(
         trainer._step(data, idx, None)
     flops = counter.get_total_flops()
     by_op = counter.get_flop_counts().get("Global", {})
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        trainer._step(data, idx, None)
-    seconds = (time.perf_counter() - t0) / steps
+    seconds = batch / measure_step(layer, n_tasks, n_uavs, batch, "fp32", steps).inst_per_s
     with _quiet_stderr(), profile(activities=[ProfilerActivity.CPU]) as prof:
         trainer._step(data, idx, None)
     events = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)

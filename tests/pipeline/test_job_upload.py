@@ -19,20 +19,18 @@ ROOT = Path(__file__).resolve().parents[2]
 RAY_UPLOAD_LIMIT = 100 * 1024 * 1024
 
 
-def _uploaded() -> list[Path]:
+def _uploaded() -> list[str]:
+    """Tracked paths (relative, posix) that the upload keeps."""
     excludes = get_excludes_from_ignore_files(ROOT, include_gitignore=True)
     tracked = subprocess.run(
         ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True, timeout=60
     ).stdout.split()
-    kept = []
-    for name in tracked:
-        path = ROOT / name
-        chain = [path, *path.relative_to(ROOT).parents]
-        if not any(e(ROOT / p) for p in chain[1:-1] for e in excludes) and not any(
-            e(path) for e in excludes
-        ):
-            kept.append(path)
-    return kept
+    return [
+        name
+        for name in tracked
+        # the path itself and every folder above it, short of the root
+        if not any(e(ROOT / p) for p in (Path(name), *Path(name).parents[:-1]) for e in excludes)
+    ]
 
 
 def _started_from() -> set[str]:
@@ -43,18 +41,17 @@ def _started_from() -> set[str]:
 
 
 def test_every_checkpoint_a_shipped_config_starts_from_is_uploaded() -> None:
-    uploaded = {p.relative_to(ROOT).as_posix() for p in _uploaded()}
-    missing = sorted(_started_from() - uploaded)
+    missing = sorted(_started_from() - set(_uploaded()))
     assert not missing, f"add to .rayignore as !PATH (a job could not start from them): {missing}"
 
 
 def test_the_upload_stays_under_rays_limit() -> None:
-    size = sum(p.stat().st_size for p in _uploaded() if p.is_file())
+    size = sum((ROOT / name).stat().st_size for name in _uploaded() if (ROOT / name).is_file())
     assert size < RAY_UPLOAD_LIMIT * 0.9, f"upload {size / 2**20:.1f} MiB"
 
 
 def test_the_ignore_rules_leave_out_what_a_job_never_reads() -> None:
-    uploaded = {p.relative_to(ROOT).as_posix() for p in _uploaded()}
+    uploaded = set(_uploaded())
     assert "pipeline/run_its.py" in uploaded
     assert not any(p.startswith(("docs/", "tests/", ".git/")) for p in uploaded)
     assert "checkpoints/dldrl-cont-u6-n500.pt" not in uploaded  # started from by no config
