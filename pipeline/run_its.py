@@ -20,7 +20,6 @@ model's name is refused while ``models:/<name>@champion`` is the shipped checkpo
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import os
 import signal
@@ -87,22 +86,15 @@ def resolve_tracking(flag: str | None, config: ITSRunConfig) -> str:
     return check_tracking_uri(uri) if uri else default_tracking_uri()
 
 
-def absolute_paths(config: ITSRunConfig) -> ITSRunConfig:
-    """``lower_init`` and ``upper_init`` relative to where the job starts: actors may
-    run elsewhere."""
-    for key in ("lower_init", "upper_init"):
-        given = getattr(config, key)
-        if given and not os.path.isabs(given):
-            path = os.path.abspath(given)
-            if not os.path.isfile(path):
-                raise InputError(f"{key} {given!r}: no such file ({path})")
-            config = dataclasses.replace(config, **{key: path})
-    return config
-
-
 def load_run(args: argparse.Namespace, store_flag: str | None) -> tuple[ITSRunConfig, str, str]:
-    """The config, store and run id of a new or resumed run."""
+    """The config, store and run id of a new or resumed run. Its ``lower_init`` and
+    ``upper_init`` are absolute paths, a ``models:/`` URI resolved in the run's MLflow
+    registry (:func:`pipeline.its.inits.located_inits`): the actors may run elsewhere."""
+    from pipeline.its.inits import located_inits
     from storage.progress import list_runs, load_progress
+
+    def absolute_paths(config: ITSRunConfig) -> ITSRunConfig:
+        return located_inits(config, resolve_tracking(args.tracking_uri, config))
 
     if args.resume:
         given = absolute_paths(load_config(args.config, ITSRunConfig)) if args.config else None

@@ -53,6 +53,7 @@ def with_instances(config: ITSRunConfig, given: str) -> ITSRunConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pipeline.its.inits import located_inits
     from pipeline.its.local import run_its_local
 
     if args.config is None and not (args.resume and args.out.exists()):
@@ -62,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
         if config is None:
             raise InputError("--instances goes with --config (a resume keeps the run's set)")
         config = with_instances(config, args.instances)
+    if config is not None:  # a models:/ init resolves in the run's registry (or the project's)
+        config = located_inits(config, args.tracking_uri)
     tracker: list[MLflowCallbacks] = []
 
     def mlflow_callbacks(run: ITSRun) -> MLflowCallbacks:
