@@ -43,8 +43,12 @@ def test_rows_scale_each_rate_to_the_papers_epoch(tmp_path: Path, allocator: str
     for row in printed:
         assert row["batch"] == 4
         assert row["inst_per_s"] > 0
-        # minutes per epoch are the epoch at the row's rate (both rounded to 0.1)
-        assert row["min_per_1.28M"] == pytest.approx(EPOCH / row["inst_per_s"] / 60, rel=0.01)
+        # minutes per epoch are the epoch at the row's rate. Both are rounded to 0.1, and a
+        # slow tiny batch (2.7 inst/s, say) makes the rate's rounding worth several percent,
+        # so the minutes must lie between those of the rate's rounding bounds.
+        rate = row["inst_per_s"]
+        fastest, slowest = EPOCH / (rate + 0.05) / 60, EPOCH / max(rate - 0.05, 1e-9) / 60
+        assert fastest - 0.05 <= row["min_per_1.28M"] <= slowest + 0.05
         assert row["paper_min_per_1.28M"] == PAPER_MIN[row["part"]]
     # jemalloc is Ray's bundled build, so it is at hand wherever the project installs
     assert {r["allocator"] for r in printed} == {allocator}
