@@ -1,13 +1,13 @@
 """How far the training step is from this CPU's matmul rate: FLOPs, time, top ops.
 
 For each layer, one :meth:`ReinforceTrainer._step` of ``dldrl bench train``'s set-up
-(``models.training.step_speed.step_trainer``) is counted three ways:
+(``models.training.step_speed.warm_trainer``) is counted three ways:
 
 * its floating-point work, by ``torch.utils.flop_counter.FlopCounterMode`` (the
   matrix products and attention, forward and backward: the ops that dominate the
   count; element-wise ops are not counted, so the figure is a lower bound);
-* its time, by ``dldrl bench train``'s own ``measure_step`` (mean of ``--steps`` after a
-  warm-up, on a fresh trainer of the same set-up);
+* its time, by ``dldrl bench train``'s own ``time_steps`` (mean of ``--steps`` on the
+  same warmed-up trainer, as ``measure_step`` times them);
 * where the time goes, by ``torch.profiler`` (self CPU time per op, top ``--top``).
 
 The machine's own rate is a square fp32 matmul (``--gemm`` wide) and one of the
@@ -34,7 +34,7 @@ import torch
 from torch.profiler import ProfilerActivity, profile
 from torch.utils.flop_counter import FlopCounterMode, sdpa_backward_flop_count, sdpa_flop_count
 
-from models.training.step_speed import LAYERS, Layer, measure_step, step_trainer
+from models.training.step_speed import LAYERS, Layer, time_steps, warm_trainer
 
 
 def matmul_gflops(m: int, k: int, n: int, reps: int = 10) -> float:
@@ -81,16 +81,14 @@ def step_profile(
     layer: Layer, n_tasks: int, n_uavs: int, batch: int, steps: int, top: int
 ) -> dict[str, Any]:
     """FLOPs, measured rate and top ops of one fp32 training step of ``layer``."""
-    trainer, data = step_trainer(layer, n_tasks, n_uavs, batch, "fp32", "cpu")
-    trainer.policy.train()
+    trainer, data = warm_trainer(layer, n_tasks, n_uavs, batch, "fp32", "cpu")
     idx = np.arange(len(data))
-    trainer._step(data, idx, None)  # warm-up, as dldrl bench train does
     counter = FlopCounterMode(display=False, custom_mapping=_ATTENTION)
     with counter:
         trainer._step(data, idx, None)
     flops = counter.get_total_flops()
     by_op = counter.get_flop_counts().get("Global", {})
-    seconds = batch / measure_step(layer, n_tasks, n_uavs, batch, "fp32", steps).inst_per_s
+    seconds = time_steps(trainer, data, steps, "cpu") / steps
     with _quiet_stderr(), profile(activities=[ProfilerActivity.CPU]) as prof:
         trainer._step(data, idx, None)
     events = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)

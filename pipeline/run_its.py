@@ -93,11 +93,11 @@ def load_run(args: argparse.Namespace, store_flag: str | None) -> tuple[ITSRunCo
     from pipeline.its.inits import located_inits
     from storage.progress import list_runs, load_progress
 
-    def absolute_paths(config: ITSRunConfig) -> ITSRunConfig:
+    def located(config: ITSRunConfig) -> ITSRunConfig:
         return located_inits(config, resolve_tracking(args.tracking_uri, config))
 
     if args.resume:
-        given = absolute_paths(load_config(args.config, ITSRunConfig)) if args.config else None
+        given = located(load_config(args.config, ITSRunConfig)) if args.config else None
         probe = given or ITSRunConfig()
         store = resolve_store(store_flag, probe)
         found = load_progress(store, args.resume)
@@ -110,7 +110,7 @@ def load_run(args: argparse.Namespace, store_flag: str | None) -> tuple[ITSRunCo
         return stored, store, args.resume
     if args.config is None:
         raise InputError("--config is needed for a new run (or --resume RUN)")
-    config = absolute_paths(load_config(args.config, ITSRunConfig))
+    config = located(load_config(args.config, ITSRunConfig))
     store = resolve_store(store_flag, config)
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     run_id = args.run_id or f"{args.config.stem}-{stamp}"

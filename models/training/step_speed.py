@@ -74,7 +74,7 @@ class _Subsets:
         return self._batch.index(torch.as_tensor(idx, device=self._batch.coords.device))
 
 
-def step_trainer(
+def _trainer(
     layer: Layer, n_tasks: int, n_uavs: int, batch: int, precision: str, device: str
 ) -> tuple[ReinforceTrainer[Any], Any]:
     """A fresh seed-0 trainer of ``layer`` and the ``batch`` instances one step trains on."""
@@ -116,10 +116,25 @@ def measure_step(
             raise ValueError(f"{name} must be >= 1, got {value}")
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
-    trainer, data = step_trainer(layer, n_tasks, n_uavs, batch, precision, device)
+    trainer, data = warm_trainer(layer, n_tasks, n_uavs, batch, precision, device)
+    seconds = time_steps(trainer, data, steps, device)
+    return StepSpeed(layer, trainer.precision, len(data) * steps / seconds, steps)
+
+
+def warm_trainer(
+    layer: Layer, n_tasks: int, n_uavs: int, batch: int, precision: str, device: str
+) -> tuple[ReinforceTrainer[Any], Any]:
+    """:func:`_trainer` in training mode after one warm-up step (allocator, autocast
+    caches), so that the next steps run at their steady rate."""
+    trainer, data = _trainer(layer, n_tasks, n_uavs, batch, precision, device)
     trainer.policy.train()
+    trainer._step(data, np.arange(len(data)), None)
+    return trainer, data
+
+
+def time_steps(trainer: ReinforceTrainer[Any], data: Any, steps: int, device: str) -> float:
+    """Wall seconds of ``steps`` training steps of ``trainer`` on all of ``data``."""
     idx = np.arange(len(data))
-    trainer._step(data, idx, None)  # warm-up: allocator, autocast caches
     if device.startswith("cuda"):
         torch.cuda.synchronize()
     t0 = time.perf_counter()
@@ -127,8 +142,7 @@ def measure_step(
         trainer._step(data, idx, None)
     if device.startswith("cuda"):
         torch.cuda.synchronize()
-    seconds = time.perf_counter() - t0
-    return StepSpeed(layer, trainer.precision, len(data) * steps / seconds, steps)
+    return time.perf_counter() - t0
 
 
 def compare_steps(

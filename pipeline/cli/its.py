@@ -63,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
         if config is None:
             raise InputError("--instances goes with --config (a resume keeps the run's set)")
         config = with_instances(config, args.instances)
+    if args.tracking_uri:  # before an init URI is resolved in it
+        check_tracking_uri(args.tracking_uri)
     if config is not None:  # a models:/ init resolves in the run's registry (or the project's)
         config = located_inits(config, args.tracking_uri)
     tracker: list[MLflowCallbacks] = []
@@ -79,8 +81,6 @@ def run(args: argparse.Namespace) -> int:
         tracker.append(cbs)
         return cbs
 
-    if args.tracking_uri:
-        check_tracking_uri(args.tracking_uri)
     result = run_its_local(
         config,
         args.out,

@@ -19,13 +19,11 @@ from models.training.config import TrainingSetup
 
 C = TypeVar("C", bound=TrainingSetup)
 
-KEYS = ("lower_init", "upper_init")
-
 
 def located_inits(config: C, tracking_uri: str | None) -> C:
-    """``config`` with each of :data:`KEYS` an absolute path of an existing file:
-    a relative path taken from the working directory, a ``models:/`` URI resolved in
-    the registry at ``tracking_uri`` (default: the project's). Raises
+    """``config`` with ``lower_init`` and ``upper_init`` each an absolute path of an
+    existing file: a relative path taken from the working directory, a ``models:/`` URI
+    resolved in the registry at ``tracking_uri`` (default: the project's). Raises
     :class:`InputError` naming the key for a missing file or an unknown model."""
     lower = _located("lower_init", config.lower_init, tracking_uri)
     upper = _located("upper_init", config.upper_init, tracking_uri)
