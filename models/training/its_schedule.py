@@ -18,7 +18,10 @@ lines). The reading implemented here, with the authors' code
 After every lower-layer phase a ``refresh_baseline`` step gives the upper baseline
 the new lower model, so that the next challenge compares like with like.
 Ablations are the same schedule with parts removed; DL-DRL-I never trains the
-lower layer on upper data.
+lower layer on upper data. ``lower-only`` is DL-DRL-I's mirror, for continuing a
+trained pair: the upper policy stays frozen and every epoch rolls it into a new
+lower dataset, trains the lower layer one epoch on it and revalues the upper
+baseline with the new lower model (whose objective picks the versions to register).
 """
 
 from __future__ import annotations
@@ -30,13 +33,14 @@ from typing import Literal
 StepKind = Literal[
     "pretrain_lower", "train_upper", "generate_lower_data", "train_lower", "refresh_baseline"
 ]
-Phase = Literal["pretrain", "intensive", "alternate", "independent"]
+Phase = Literal["pretrain", "intensive", "alternate", "independent", "lower-only"]
 Variant = Literal[
     "its",  # the full strategy
     "no-pretrain",  # ablation "ITS/pre-training"
     "no-intensive",  # ablation "ITS/intensive"
     "no-pretrain-no-intensive",  # ablation "ITS/pre-training&intensive"
     "independent",  # DL-DRL-I: layers trained independently
+    "lower-only",  # the upper policy frozen, the lower layer trained on its allocations
 ]
 VARIANTS: tuple[Variant, ...] = (
     "its",
@@ -44,6 +48,7 @@ VARIANTS: tuple[Variant, ...] = (
     "no-intensive",
     "no-pretrain-no-intensive",
     "independent",
+    "lower-only",
 )
 
 
@@ -107,6 +112,17 @@ def its_schedule(cfg: ITSConfig) -> Iterator[Step]:
         yield Step(index, "refresh_baseline", "pretrain", 0)
         index += 1
     for e in range(1, cfg.epochs + 1):
+        if cfg.variant == "lower-only":
+            # At V = 4 the greedy lower routes lose more tasks than the allocation
+            # (docs/RESULTS.md, "Where the tasks are lost"), and a lower epoch costs
+            # a fraction of an upper one: this spends a continuation on that layer.
+            kinds: tuple[StepKind, ...] = ("generate_lower_data", "train_lower", "refresh_baseline")
+            for kind in kinds:
+                lower = lower_epoch if kind == "train_lower" else -1
+                yield Step(index, kind, "lower-only", e, lower)
+                index += 1
+            lower_epoch += 1
+            continue
         if cfg.variant == "independent":
             yield Step(index, "train_upper", "independent", e)
             index += 1

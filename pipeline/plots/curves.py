@@ -61,6 +61,7 @@ _PHASE_COLOURS = {
     "intensive": "tab:orange",
     "alternate": "tab:blue",
     "independent": "tab:gray",
+    "lower-only": "tab:purple",
 }
 
 #: One metric's history: (step, value) pairs in step order.

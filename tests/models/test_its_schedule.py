@@ -88,6 +88,7 @@ def test_u6_paper_schedule():
             ["U1", "G1", "L1.0", "R1", "U2", "G2", "L2.0", "R2", "U3", "G3", "L3.0", "R3"],
         ),
         ("independent", ["P", "R0", "U1", "U2", "U3"]),
+        ("lower-only", ["P", "R0", "G1", "L1.0", "R1", "G2", "L2.0", "R2", "G3", "L3.0", "R3"]),
     ],
 )
 def test_ablations(variant, expected):
@@ -95,6 +96,20 @@ def test_ablations(variant, expected):
         pretrain_epochs=1, epochs=3, intensive_epochs=2, continuous_epochs=2, variant=variant
     )
     assert _compact(list(its_schedule(cfg))) == expected
+
+
+def test_lower_only_numbers_its_lower_epochs_after_the_pretraining():
+    cfg = ITSConfig(pretrain_epochs=2, epochs=3, variant="lower-only")
+    steps = list(its_schedule(cfg))
+    assert [s.lower_epoch for s in steps if s.kind in ("pretrain_lower", "train_lower")] == [
+        0,
+        1,
+        2,
+        3,
+        4,
+    ]
+    assert {s.phase for s in steps if s.epoch > 0} == {"lower-only"}
+    assert [s.index for s in steps] == list(range(len(steps)))
 
 
 def test_schedule_is_a_pure_function():

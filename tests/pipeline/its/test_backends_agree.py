@@ -92,3 +92,23 @@ def test_the_final_weights_are_identical(both):
     different = [k for k in a if not torch.equal(a[k], b[k])]
     assert not different, different
     assert ray.is_initialized()
+
+
+def test_a_lower_only_run_is_the_same_on_both_backends(tmp_path, local_ray):
+    its = {"pretrain_epochs": 1, "epochs": 2, "variant": "lower-only"}
+    cfg = from_dict(ITSRunConfig, {**MICRO, "its": its}, "micro")
+    local = run_its_local(cfg, tmp_path / "local.pt", progress=False)
+    ctl = ITSController(cfg, str(tmp_path / "store"), "ray")
+    try:
+        ctl.run()
+        ctl.export_model(str(tmp_path / "ray.pt"))
+    finally:
+        ctl.shutdown()
+    kinds = [r["kind"] for r in ctl.progress.history]
+    assert kinds == [r["kind"] for r in local.history]
+    assert "train_upper" not in kinds and kinds.count("train_lower") == 2
+    for a, b in zip(local.history, ctl.progress.history, strict=True):
+        assert {k: a.get(k) for k in COMPARED} == {k: b.get(k) for k in COMPARED}, a["step"]
+    a = _weights(load_checkpoint(tmp_path / "local.pt"))
+    b = _weights(load_checkpoint(tmp_path / "ray.pt"))
+    assert [k for k in a if not torch.equal(a[k], b[k])] == []

@@ -150,6 +150,30 @@ def test_tiny_config_is_what_the_docs_say():
     assert dataclasses.asdict(cfg.its)["variant"] == "its"
 
 
+def test_a_lower_only_continuation_trains_the_lower_layer_under_a_frozen_upper_policy(
+    full_micro_run, tmp_path
+):
+    start, start_path = full_micro_run
+    its = {"pretrain_epochs": 0, "epochs": 2, "variant": "lower-only"}
+    cfg = dataclasses.replace(
+        from_dict(ITSRunConfig, {**MICRO, "its": its}),
+        lower_init=str(start_path),
+        upper_init=str(start_path),
+    )
+    run = run_its_local(cfg, tmp_path / "lower-only.pt", progress=False)
+    assert [h["kind"] for h in run.history] == [
+        "generate_lower_data",
+        "train_lower",
+        "refresh_baseline",
+    ] * 2
+    # The refresh revalues the frozen policy with each new lower model.
+    assert all("baseline/upper_eval_objective" in h for h in run.history[2::3])
+    for name, value in start.upper.state_dict().items():
+        torch.testing.assert_close(run.upper.state_dict()[name], value, rtol=0, atol=0)
+    lower = start.lower.state_dict()
+    assert not all(torch.equal(run.lower.state_dict()[k], v) for k, v in lower.items())
+
+
 def test_a_dldrl_checkpoint_can_seed_another_runs_lower_layer(full_micro_run, tmp_path):
     # U6 training starts its lower layer from the U4 model's (configs/its_u6_n80_cpu.toml).
     from storage.model_files import load_lower_model
