@@ -106,7 +106,8 @@ def test_a_lower_only_run_is_the_same_on_both_backends(tmp_path, local_ray):
         ctl.shutdown()
     kinds = [r["kind"] for r in ctl.progress.history]
     assert kinds == [r["kind"] for r in local.history]
-    assert "train_upper" not in kinds and kinds.count("train_lower") == 2
+    assert "train_upper" not in kinds
+    assert kinds.count("train_lower") == 2
     for a, b in zip(local.history, ctl.progress.history, strict=True):
         assert {k: a.get(k) for k in COMPARED} == {k: b.get(k) for k in COMPARED}, a["step"]
     a = _weights(load_checkpoint(tmp_path / "local.pt"))
