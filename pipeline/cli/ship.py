@@ -34,7 +34,13 @@ PICKS = ("last", "best-val")
 
 
 def _relative(path: str) -> str:
-    """``path`` relative to the repository when it lies inside it (metadata stays portable)."""
+    """``path`` relative to the repository when it lies inside it, or the registry
+    version it was downloaded from (metadata stays portable)."""
+    from pipeline.tracking.registry import cached_model_uri
+
+    uri = cached_model_uri(path)
+    if uri is not None:
+        return uri
     try:
         return str(Path(path).resolve().relative_to(REPO))
     except ValueError:
@@ -98,7 +104,7 @@ def metadata(
         "lower_subsets_seen": int(
             sum(h.get("lower/subsets", config["lower"]["epoch_size"]) for h in lower)
         ),
-        "lower_start": config.get("lower_init") or "random",
+        "lower_start": config.get("lower_init") or "random",  # made portable above
         "upper_start": config.get("upper_init") or "random",
         "wall_s": round(float(progress["wall_s"]), 1),
         "final_val_greedy_objective": vals[-1] if vals else None,

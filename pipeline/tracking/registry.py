@@ -190,6 +190,24 @@ def is_model_uri(text: str) -> bool:
     return text.startswith(MODEL_PREFIX)
 
 
+def _models_cache() -> Path:
+    return Path(os.environ.get("DLDRL_HOME", "~/.dldrl")).expanduser() / "models"
+
+
+def cached_model_uri(path: str | Path) -> str | None:
+    """The ``models:/NAME/VERSION`` that :func:`resolve_model` downloaded to ``path``;
+    None for a file outside its cache. A run started from ``models:/NAME@ALIAS`` holds
+    only the resolved path, and an alias moves: the version is what names its start."""
+    try:
+        rel = Path(path).resolve().relative_to(_models_cache().resolve())
+    except ValueError:
+        return None
+    # <store key>/<name>/<version>/<the artifact's own folders>/<file>.pt
+    if len(rel.parts) < 4 or not rel.parts[2].isdigit():
+        return None
+    return f"{MODEL_PREFIX}{rel.parts[1]}/{rel.parts[2]}"
+
+
 def resolve_model(uri: str, tracking_uri: str | None = None) -> Path:
     """A local checkpoint path for ``uri``: a path as is, a ``models:/`` URI downloaded
     from the registry (cached under ``$DLDRL_HOME/models``)."""
@@ -203,10 +221,9 @@ def resolve_model(uri: str, tracking_uri: str | None = None) -> Path:
     turi = tracking_uri or default_tracking_uri()
     client = MlflowClient(tracking_uri=turi, registry_uri=turi)
     name, version = _parse(uri, client, turi)
-    home = Path(os.environ.get("DLDRL_HOME", "~/.dldrl")).expanduser()
     # Keyed by the registry too: two stores may both have a version 1 of a name.
     store_key = hashlib.sha256(turi.encode()).hexdigest()[:12]
-    dest = home / "models" / store_key / name / version
+    dest = _models_cache() / store_key / name / version
     found = sorted(dest.rglob("*.pt")) if dest.exists() else []
     if found:
         return found[0]

@@ -32,6 +32,19 @@ def model_name(config: ITSRunConfig) -> str:
     return config.pipeline.model_name or f"dldrl-u{p.n_uavs}-n{p.n_tasks}"
 
 
+def start_models(config: ITSRunConfig) -> dict[str, str]:
+    """``lower_init_model`` / ``upper_init_model``: the registry version each init was
+    downloaded from, for the MLflow run's params (which hold only the cached path)."""
+    from pipeline.tracking.registry import cached_model_uri
+
+    found = {}
+    for key in ("lower_init", "upper_init"):
+        uri = cached_model_uri(getattr(config, key)) if getattr(config, key) else None
+        if uri is not None:
+            found[f"{key}_model"] = uri
+    return found
+
+
 def lower_improved(history: list[dict[str, Any]], metrics: dict[str, float]) -> bool:
     """Whether a ``refresh_baseline`` step's objective (the accepted upper policy with
     the retrained lower layer, on the baseline's evaluation set) beats every value
@@ -116,7 +129,9 @@ class RunTracker:
             experiment=config.pipeline.experiment,
             run_name=run_id,
             run_id=previous or None,
-            params=None if previous else {**flatten(config), "its_run_id": run_id},
+            params=None
+            if previous
+            else {**flatten(config), **start_models(config), "its_run_id": run_id},
         )
         self.run_id = self.callbacks.run_id
 

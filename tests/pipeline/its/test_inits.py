@@ -14,14 +14,15 @@ from pathlib import Path
 import pytest
 import torch
 
-from models.configs import from_dict
+from models.configs import from_dict, to_dict
 from models.errors import InputError
 from pipeline.cli.main import main as dldrl
 from pipeline.cli.register import SHIPPED, register_one
+from pipeline.cli.ship import metadata
 from pipeline.config import ITSRunConfig
 from pipeline.its.inits import located_inits
 from pipeline.run_its import main as run_its
-from pipeline.tracking.registry import file_sha256
+from pipeline.tracking.registry import cached_model_uri, file_sha256
 from storage.checkpoints import load_checkpoint
 from storage.model_files import init_weights
 
@@ -74,6 +75,14 @@ def test_a_models_uri_resolves_to_the_registered_file(
     assert upper is not None
     assert all(torch.equal(upper[k], shipped["upper"][k]) for k in shipped["upper"])
     assert all(torch.equal(lower[k], shipped["lower"][k]) for k in shipped["lower"])
+
+    # The version, not the alias (which moves), names where the run started.
+    assert cached_model_uri(found.upper_init) == "models:/dldrl-u4-n80/1"
+    assert cached_model_uri(U4) is None
+    progress = {"config": to_dict(found), "history": [], "wall_s": 0.0, "run_id": "r"}
+    shipped_meta = metadata(progress, "m", "c.toml", "cpu", "test")
+    assert shipped_meta["upper_start"] == shipped_meta["lower_start"] == "models:/dldrl-u4-n80/1"
+    assert shipped_meta["config"]["upper_init"] == "models:/dldrl-u4-n80/1"
 
     unknown = dataclasses.replace(config, upper_init="models:/dldrl-u4-n81@champion")
     with pytest.raises(InputError, match=r"^upper_init 'models:/dldrl-u4-n81@champion': "):
@@ -170,3 +179,8 @@ def test_run_its_starts_its_ray_learners_from_a_registry_uri(
         path = Path(progress["config"][key])
         assert path.is_relative_to(home)
         assert file_sha256(path) == file_sha256(U4)
+    # Its MLflow run names the registry version it started from.
+    from mlflow import MlflowClient
+
+    params = MlflowClient(tracking_uri).get_run(progress["tracking_run_id"]).data.params
+    assert params["lower_init_model"] == params["upper_init_model"] == "models:/dldrl-u4-n80/1"
