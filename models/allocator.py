@@ -119,3 +119,31 @@ def reexec_with_jemalloc() -> None:
     sys.stdout.flush()
     sys.stderr.flush()
     os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], env)
+
+
+#: ``mallctl`` name that purges every arena (``MALLCTL_ARENAS_ALL`` is 4096).
+_PURGE_ALL = b"arena.4096.purge"
+
+
+def release_freed_memory() -> bool:
+    """Give jemalloc's kept free pages back to the OS; True where it did.
+
+    Why: under :data:`KEEP` jemalloc never purges, and it coalesces freed extents
+    only when it purges. The lower layer's batches change shape from batch to batch
+    (each is padded to its largest subset, and finished routes leave it), so the
+    kept fragments stop fitting the next requests: a U4-N80 lower-only run grew
+    about 1 GB an epoch until Ray's memory monitor killed it at epoch 11
+    (docs/BENCHMARKS.md, "jemalloc's kept pages"). One purge an epoch bounds that,
+    at the cost of faulting one batch's pages in again. Under glibc it does nothing.
+    """
+    if active() != "jemalloc":
+        return False
+    import ctypes
+
+    try:
+        mallctl = ctypes.CDLL(None).mallctl
+    except (OSError, AttributeError):
+        return False
+    mallctl.argtypes = [ctypes.c_char_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    mallctl.argtypes += [ctypes.c_size_t]
+    return int(mallctl(_PURGE_ALL, None, None, None, 0)) == 0

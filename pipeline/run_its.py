@@ -247,6 +247,19 @@ def shutdown_within(seconds: float) -> None:
         timer.cancel()
 
 
+def _out_of_memory(run_id: str, store: str, exc: BaseException) -> int:
+    """Ray's memory monitor ended the run: say so in three lines, not a traceback."""
+    first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    print(
+        f"run_its.py: error: run {run_id} stopped, out of memory: {first}\n"
+        f"every finished step is kept in {store}; lower the batch sizes or free memory, "
+        f"then resume with: python pipeline/run_its.py --resume {run_id}",
+        file=sys.stderr,
+        flush=True,
+    )
+    return 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     try:
@@ -311,7 +324,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if isinstance(cause, InputError):
             print(f"run_its.py: error: {cause}", file=sys.stderr)
             return 2
+        if isinstance(cause, ray.exceptions.OutOfMemoryError):
+            return _out_of_memory(run_id, store, cause)
         raise
+    except ray.exceptions.OutOfMemoryError as exc:
+        return _out_of_memory(run_id, store, exc)
     print(
         f"run {run_id}: {summary['status']} at step {summary['cursor']}/{summary['total_steps']} "
         f"in {summary['wall_s']:.1f} s; MLflow run {summary['tracking_run_id']}; "

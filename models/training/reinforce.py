@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from models.allocator import release_freed_memory
 from models.precision import autocast, resolve_precision
 from models.training.baselines import Baseline
 from models.training.protocols import BatchT, Dataset
@@ -198,6 +199,7 @@ class ReinforceTrainer(Generic[BatchT]):
                 if on_batch is not None:
                     on_batch(k + 1, chunk_batches, c)
             n_rows += len(order)
+        release_freed_memory()  # bounds jemalloc's kept fragments (see its docstring)
         with autocast(self.precision, self._device):
             report = self.baseline.epoch_end(self.policy, self.epoch)
         self.scheduler.step()

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import ray
-from ray.exceptions import GetTimeoutError, RayActorError
+from ray.exceptions import GetTimeoutError, OutOfMemoryError, RayActorError
 
 from models.allocator import with_jemalloc
 from models.configs import from_dict, to_dict
@@ -239,7 +239,9 @@ class ITSController:
         for attempt in range(3):
             try:
                 return run_step(self, step)
-            except RayActorError as exc:
+            # Ray's memory monitor kills a worker with OutOfMemoryError, which is not a
+            # RayActorError; a learner killed so is restarted like one that crashed.
+            except (RayActorError, OutOfMemoryError) as exc:
                 layer = self._dead_learner()
                 if layer is None or attempt == 2:
                     raise

@@ -97,3 +97,46 @@ def test_an_entry_point_reexecutes_itself_under_jemalloc(
     # The arguments survive the exec unchanged, and it happens once.
     assert proc.stdout.splitlines() == [f"{expected} ['a b', '--flag']"]
     assert proc.stderr == ""
+
+
+_PURGE_SCRIPT = """
+import sys
+sys.path.insert(0, {root!r})
+from models import allocator
+
+def rss_mb():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+
+# Blocks of many sizes, as a lower batch's activations, touched and then freed.
+blocks = [bytearray((1 << 20) + k * 12_345) for k in range(300)]
+del blocks
+kept = rss_mb()
+released = allocator.release_freed_memory()
+print(allocator.active(), released, round(kept - rss_mb()))
+"""
+
+
+@pytest.mark.parametrize("preload", [True, False], ids=["jemalloc", "system"])
+def test_a_purge_gives_jemallocs_kept_pages_back_and_is_a_no_op_under_glibc(
+    tmp_path: Path, preload: bool
+) -> None:
+    if preload and LIB is None:
+        pytest.skip("no jemalloc here")
+    script = tmp_path / "purge.py"
+    script.write_text(_PURGE_SCRIPT.format(root=str(ROOT)), encoding="utf-8")
+    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "MALLOC_CONF")}
+    if preload:
+        env.update(LD_PRELOAD=str(LIB), MALLOC_CONF=allocator.KEEP)
+    proc = subprocess.run(
+        [sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr
+    name, released, freed_mb = proc.stdout.split()
+    if preload:
+        # About 300 MB were kept after the free; the purge returns most of it.
+        assert (name, released) == ("jemalloc", "True")
+        assert int(freed_mb) > 200
+    else:
+        assert (name, released) == ("system", "False")
