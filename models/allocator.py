@@ -8,8 +8,8 @@ U6-N200 learner took ~50 000 page faults a second and spent ~17 % of its CPU tim
 in the kernel. jemalloc, told never to purge (:data:`KEEP`), keeps freed pages for
 reuse: 5-7x fewer page faults and 1.3-1.7x the training step's speed there
 (docs/BENCHMARKS.md, "jemalloc"). Ray ships a build of it
-(``ray/core/libjemalloc.so``), so nothing is installed. The price is memory: a
-process keeps its peak.
+(``ray/core/libjemalloc.so``), so nothing is installed. The price is memory, which
+a trainer gives back once an epoch (:func:`release_freed_memory`).
 
 An allocator can only be chosen before a process starts, so the entry points
 (``dldrl`` and ``pipeline/run_its.py``) re-execute themselves once with

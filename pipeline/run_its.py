@@ -248,7 +248,7 @@ def shutdown_within(seconds: float) -> None:
 
 
 def _out_of_memory(run_id: str, store: str, exc: BaseException) -> int:
-    """Ray's memory monitor ended the run: say so in three lines, not a traceback."""
+    """Ray's memory monitor ended the run: say so in two lines, not a traceback."""
     first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
     print(
         f"run_its.py: error: run {run_id} stopped, out of memory: {first}\n"

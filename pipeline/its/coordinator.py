@@ -239,8 +239,7 @@ class ITSController:
         for attempt in range(3):
             try:
                 return run_step(self, step)
-            # Ray's memory monitor kills a worker with OutOfMemoryError, which is not a
-            # RayActorError; a learner killed so is restarted like one that crashed.
+            # Ray's memory monitor's kill is an OutOfMemoryError, not a RayActorError.
             except (RayActorError, OutOfMemoryError) as exc:
                 layer = self._dead_learner()
                 if layer is None or attempt == 2:
