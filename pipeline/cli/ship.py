@@ -104,7 +104,7 @@ def metadata(
         "lower_subsets_seen": int(
             sum(h.get("lower/subsets", config["lower"]["epoch_size"]) for h in lower)
         ),
-        "lower_start": config.get("lower_init") or "random",  # made portable above
+        "lower_start": config.get("lower_init") or "random",
         "upper_start": config.get("upper_init") or "random",
         "wall_s": round(float(progress["wall_s"]), 1),
         "final_val_greedy_objective": vals[-1] if vals else None,

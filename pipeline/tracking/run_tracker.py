@@ -37,12 +37,9 @@ def start_models(config: ITSRunConfig) -> dict[str, str]:
     downloaded from, for the MLflow run's params (which hold only the cached path)."""
     from pipeline.tracking.registry import cached_model_uri
 
-    found = {}
-    for key in ("lower_init", "upper_init"):
-        uri = cached_model_uri(getattr(config, key)) if getattr(config, key) else None
-        if uri is not None:
-            found[f"{key}_model"] = uri
-    return found
+    inits = {"lower_init": config.lower_init, "upper_init": config.upper_init}
+    uris = {f"{key}_model": cached_model_uri(path) for key, path in inits.items() if path}
+    return {key: uri for key, uri in uris.items() if uri is not None}
 
 
 def lower_improved(history: list[dict[str, Any]], metrics: dict[str, float]) -> bool:

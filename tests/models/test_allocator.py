@@ -118,12 +118,13 @@ print(allocator.active(), released, round(kept - rss_mb()))
 """
 
 
-@pytest.mark.parametrize("preload", [True, False], ids=["jemalloc", "system"])
+@pytest.mark.parametrize(
+    "preload",
+    [pytest.param(True, marks=needs_jemalloc, id="jemalloc"), pytest.param(False, id="system")],
+)
 def test_a_purge_gives_jemallocs_kept_pages_back_and_is_a_no_op_under_glibc(
     tmp_path: Path, preload: bool
 ) -> None:
-    if preload and LIB is None:
-        pytest.skip("no jemalloc here")
     script = tmp_path / "purge.py"
     script.write_text(_PURGE_SCRIPT.format(root=str(ROOT)), encoding="utf-8")
     env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "MALLOC_CONF")}
