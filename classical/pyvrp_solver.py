@@ -191,11 +191,15 @@ class _Search:
         random = pyvrp.Solution.make_random(self.data, self.rng)
         return self.ls(random, self.pm.max_cost_evaluator(), exhaustive=True)
 
-    def iterate(self, init: pyvrp.Solution, deadline: float) -> pyvrp.Solution:
-        """The iterated local search from ``init`` until ``time.perf_counter() >= deadline``."""
+    def iterate(
+        self, init: pyvrp.Solution, deadline: float, iterations: int | None = None
+    ) -> pyvrp.Solution:
+        """The iterated local search from ``init`` until ``time.perf_counter() >= deadline``,
+        or for exactly ``iterations`` iterations when given (then the result depends on
+        the seed alone, not on the machine's speed)."""
         from pyvrp import IteratedLocalSearch
         from pyvrp.exceptions import PenaltyBoundWarning
-        from pyvrp.stop import MaxRuntime
+        from pyvrp.stop import MaxIterations, MaxRuntime
 
         algo = IteratedLocalSearch(self.data, self.pm, self.ls, init, self.params.ils)
         remaining = max(0.0, deadline - time.perf_counter())
@@ -204,7 +208,8 @@ class _Search:
         # and a page of PyVRP's advice per instance would bury the user's output.
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", PenaltyBoundWarning)
-            return algo.run(MaxRuntime(remaining), collect_stats=False, display=False).best
+            stop = MaxRuntime(remaining) if iterations is None else MaxIterations(iterations)
+            return algo.run(stop, collect_stats=False, display=False).best
 
     def descend(self, init: pyvrp.Solution) -> pyvrp.Solution:
         """One exhaustive local search (no perturbation) to a local optimum."""
@@ -217,21 +222,28 @@ def _check_limit(time_limit: float) -> None:
 
 
 def solve_pyvrp(
-    instance: Instance, time_limit: float = DEFAULT_TIME_LIMIT, seed: int = 0
+    instance: Instance,
+    time_limit: float = DEFAULT_TIME_LIMIT,
+    seed: int = 0,
+    iterations: int | None = None,
 ) -> Solution:
     """Solve one instance with PyVRP's iterated local search from its own start.
 
     Args:
         time_limit: wall-clock seconds for the whole solve (see the module notes), > 0.
         seed: PyVRP's random seed.
+        iterations: stop after this many iterations instead of at ``time_limit``: a
+            reproducible budget (teacher labels that every machine writes alike).
     """
     _check_limit(time_limit)
+    if iterations is not None and (type(iterations) is not int or iterations < 1):
+        raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
     t0 = time.perf_counter()
     problem = problem_data(instance)
     routes: list[list[int]] = []
     if problem.cand.size:
         search = _Search(problem.data, seed)
-        best = search.iterate(search.cold_start(), t0 + time_limit)
+        best = search.iterate(search.cold_start(), t0 + time_limit, iterations)
         if best.is_feasible():  # all clients are optional, so it always is
             routes = _task_routes(best, problem, instance.n_uavs)
     routes = float_feasible(instance, routes, METHOD)

@@ -17,7 +17,10 @@ from models.configs import ConfigError, flatten
 from models.training.config import (
     TrainingSetup,
 )
+from models.training.imitation import ImitationSettings, LowerImitation, UpperImitation
 from models.training.its_schedule import ITSConfig
+from models.training.reinforce import OptimConfig
+from pipeline.labels.teacher import Teacher
 
 
 @dataclass(frozen=True)
@@ -80,6 +83,57 @@ class PipelineConfig:
 
 
 @dataclass(frozen=True)
+class ImitateConfig:
+    """The ``[imitate]`` section: who teaches, on what, and how each layer imitates.
+
+    The schedule's ``its.imitate_upper_epochs`` / ``imitate_lower_epochs`` say how
+    long (0, the default: the paper's ITS, and this section is unused). ``teacher``
+    solves ``instances`` uniform instances of ``seed`` (the upper labels);
+    ``subset_teacher`` routes each UAV's subset of the upper policy's own greedy
+    allocations of ``lower_instances`` instances (the lower labels). Label shards
+    hold ``shard_instances`` instances; they go to ``label_store`` (a directory or
+    filesystem URI; empty: beside the run), where a ``dldrl labels`` run with the
+    same settings has already written them. ``workers`` Ray label workers write
+    them in a distributed run (0: as many as ``pipeline.rollout_workers``).
+    """
+
+    teacher: Teacher = field(default_factory=Teacher)
+    subset_teacher: Teacher = field(default_factory=lambda: Teacher(time_limit=0.02))
+    seed: int = 9101
+    instances: int = 3000
+    lower_instances: int = 1000
+    shard_instances: int = 100
+    label_store: str = ""
+    workers: int = 0
+    upper: UpperImitation = field(default_factory=UpperImitation)
+    lower: LowerImitation = field(default_factory=LowerImitation)
+    upper_optim: OptimConfig = field(default_factory=lambda: ImitationSettings().upper_optim)
+    lower_optim: OptimConfig = field(default_factory=lambda: ImitationSettings().lower_optim)
+    upper_batch_size: int = 64
+    lower_batch_size: int = 256
+
+    def __post_init__(self) -> None:
+        for name in ("instances", "lower_instances", "shard_instances"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"imitate: {name} must be >= 1")
+        if self.seed < 0 or self.workers < 0:
+            raise ValueError("imitate: seed and workers must be >= 0")
+        _ = self.settings  # the batch sizes' checks
+
+    @property
+    def settings(self) -> ImitationSettings:
+        """What the layers' trainers need (the pure core's view of this section)."""
+        return ImitationSettings(
+            self.upper,
+            self.lower,
+            self.upper_optim,
+            self.lower_optim,
+            self.upper_batch_size,
+            self.lower_batch_size,
+        )
+
+
+@dataclass(frozen=True)
 class ITSRunConfig(TrainingSetup):
     """A whole DL-DRL training: both layers under the ITS schedule.
 
@@ -91,6 +145,7 @@ class ITSRunConfig(TrainingSetup):
     its: ITSConfig = field(default_factory=ITSConfig)
     lower_data_decode: str = "sample"
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+    imitate: ImitateConfig = field(default_factory=ImitateConfig)
 
     @property
     def training(self) -> TrainingSetup:
@@ -121,3 +176,4 @@ def resumed_config(given: ITSRunConfig, stored: ITSRunConfig, where: str) -> ITS
             "may change on resume, and only upwards"
         )
     return given
+

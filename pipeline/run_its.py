@@ -261,6 +261,8 @@ def _out_of_memory(run_id: str, store: str, exc: BaseException) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from pipeline.its.imitation_plan import check_imitation
+
     args = parse_args(argv)
     try:
         allocator.choice()  # the actors' DLDRL_ALLOCATOR: refused here, not in an actor
@@ -277,6 +279,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 tracking, model_name(config), args.replace_shipped_champion
             )
         instance_set = check_instance_set(config, store, run_id)
+        check_imitation(config)
         connect(args.address)
         check_resources(config)
     except InputError as exc:

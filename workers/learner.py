@@ -25,10 +25,12 @@ import torch
 from models import allocator
 from models.lower.dataset import OnDevice, SubproblemDataset
 from models.training.config import TrainingSetup
+from models.training.imitation import ImitationSettings
 from models.training.layers import LowerLayer, UpperLayer, build_models
 from storage.checkpoints import load_checkpoint, save_checkpoint
 from storage.datasets import DatasetReader
 from storage.instance_source import open_training_instances
+from storage.label_store import read_lower_labels, read_upper_labels
 from storage.model_files import init_weights
 from storage.subset_store import SUBSETS, table_to_subproblems
 
@@ -189,7 +191,25 @@ class Learner:
         layer.set_lower(lower_state)
         return layer.refresh_baseline()
 
+    def imitate_upper(
+        self, store: str, dataset_id: str, settings: ImitationSettings
+    ) -> dict[str, float]:
+        """One imitation epoch on the instance labels of ``dataset_id`` in ``store``."""
+        return self._upper().imitate_epoch(read_upper_labels(store, dataset_id), settings)
+
+    def adopt_baseline(self, lower_state: dict[str, torch.Tensor]) -> dict[str, float]:
+        """After imitation: the lower layer's weights, and the pair as the baseline."""
+        layer = self._upper()
+        layer.set_lower(lower_state)
+        return layer.adopt_baseline()
+
     # -- lower work -------------------------------------------------------------------
+    def imitate_lower(
+        self, store: str, dataset_id: str, settings: ImitationSettings
+    ) -> dict[str, float]:
+        """One imitation epoch on the subset labels of ``dataset_id`` in ``store``."""
+        return self._lower().imitate_epoch(read_lower_labels(store, dataset_id), settings)
+
     def pretrain_lower(self, lower_epoch: int) -> dict[str, float]:
         return self._lower().pretrain_epoch(lower_epoch)
 

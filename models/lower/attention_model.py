@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -54,6 +54,22 @@ class LowerModelConfig:
             raise ValueError("lower model: embed_dim must be divisible by n_heads")
         if not (self.tanh_clip > 0 and math.isfinite(self.tanh_clip)):
             raise ValueError(f"lower model: tanh_clip must be finite and > 0, got {self.tanh_clip}")
+
+
+class DecoderKeys(NamedTuple):
+    """What every decoding step reuses, computed once per batch of routes R.
+
+    fixed: [R, 1, d] projected graph embedding; glimpse_k: [R, H, d/H, n+1]
+    per-head keys (transposed); glimpse_v: [R, H, n+1, d/H]; logit_k: [R, d, n+1].
+    """
+
+    fixed: Tensor
+    glimpse_k: Tensor
+    glimpse_v: Tensor
+    logit_k: Tensor
+
+    def select(self, rows: Tensor) -> DecoderKeys:
+        return DecoderKeys(*(t[rows] for t in self))
 
 
 @dataclass(frozen=True)
@@ -164,18 +180,8 @@ class AttentionModel(nn.Module):
             emb = emb.repeat_interleave(samples, dim=0)
             graph = graph.repeat_interleave(samples, dim=0)
             batch = batch.index(torch.arange(b, device=emb.device).repeat_interleave(samples))
-        fixed = self.project_fixed(graph)[:, None, :]  # [BS, 1, d]
-        glimpse_k, glimpse_v, logit_k = self.project_nodes(emb).chunk(3, dim=-1)
-        h = self.config.n_heads
-        bs, n1, d = emb.shape
-        # Per-head glimpse keys [BS, H, d/H, n+1] (already transposed), values
-        # [BS, H, n+1, d/H] and logit keys [BS, d, n+1], made contiguous once: as
-        # strided views, every step's matmul would copy them first (at N=1000 with
-        # 128 samples those copies were half the decoding time).
-        gk_t = glimpse_k.view(bs, n1, h, d // h).permute(0, 2, 3, 1).contiguous()
-        gv = glimpse_v.view(bs, n1, h, d // h).transpose(1, 2).contiguous()
-        logit_k_t = logit_k.transpose(-1, -2).contiguous()
-
+        keys = self._keys(emb, graph)
+        bs = emb.shape[0]
         state = OPState.initialize(batch)
         # Finished routes leave the batch: their remaining steps would only pick the
         # depot again, at full cost. Under autograd the row selections are gathers,
@@ -197,23 +203,9 @@ class AttentionModel(nn.Module):
                 prize[gone] = state.prize[state.finished]
                 length[gone] = state.length[state.finished]
                 alive, state = alive[keep], state.select(keep)
-                emb, fixed, gk_t, gv, logit_k_t = (
-                    t[keep] for t in (emb, fixed, gk_t, gv, logit_k_t)
-                )
+                emb, keys = emb[keep], keys.select(keep)
             rows = alive.shape[0]
-            mask = state.mask()
-            cur = emb.gather(1, state.prev[:, None, None].expand(-1, 1, d))
-            remaining = state.remaining().to(emb.dtype)[:, None, None]
-            query = fixed + self.project_step(torch.cat([cur, remaining], dim=-1))  # [R,1,d]
-            q = query.view(rows, 1, h, d // h).transpose(1, 2)  # [R, H, 1, d/H]
-            compat = (q @ gk_t) / math.sqrt(d // h)  # [R, H, 1, n+1]
-            compat = compat.masked_fill(mask[:, None, None, :], float("-inf"))
-            heads = torch.softmax(compat, dim=-1) @ gv  # [R, H, 1, d/H]
-            glimpse = self.project_out(heads.transpose(1, 2).reshape(rows, 1, d))
-            # fp32 from here even under bf16 autocast: the choice is made on these.
-            logits = (glimpse @ logit_k_t).squeeze(1).float() / math.sqrt(d)
-            logits = self.config.tanh_clip * torch.tanh(logits)
-            logp = torch.log_softmax(logits.masked_fill(mask, float("-inf")), dim=-1)
+            logp = self._step_log_probs(keys, emb, state)
             if decode == "greedy":
                 action = logp.argmax(dim=-1)
             else:
@@ -241,6 +233,70 @@ class AttentionModel(nn.Module):
             actions=acts.view(b, samples, -1),
             length=length.view(b, samples),
         )
+
+    def _keys(self, emb: Tensor, graph: Tensor) -> DecoderKeys:
+        """The per-batch projections of node embeddings ``emb`` [R, n+1, d] and
+        the mean graph embedding ``graph`` [R, d]."""
+        glimpse_k, glimpse_v, logit_k = self.project_nodes(emb).chunk(3, dim=-1)
+        h = self.config.n_heads
+        bs, n1, d = emb.shape
+        # Made contiguous once: as strided views, every step's matmul would copy them
+        # first (at N=1000 with 128 samples those copies were half the decoding time).
+        return DecoderKeys(
+            self.project_fixed(graph)[:, None, :],
+            glimpse_k.view(bs, n1, h, d // h).permute(0, 2, 3, 1).contiguous(),
+            glimpse_v.view(bs, n1, h, d // h).transpose(1, 2).contiguous(),
+            logit_k.transpose(-1, -2).contiguous(),
+        )
+
+    def _step_log_probs(self, keys: DecoderKeys, emb: Tensor, state: OPState) -> Tensor:
+        """[R, n+1] float32 log p of the next node for each of the R routes of
+        ``state`` (-inf where the mask forbids it)."""
+        h = self.config.n_heads
+        rows, _, d = emb.shape
+        mask = state.mask()
+        cur = emb.gather(1, state.prev[:, None, None].expand(-1, 1, d))
+        remaining = state.remaining().to(emb.dtype)[:, None, None]
+        query = keys.fixed + self.project_step(torch.cat([cur, remaining], dim=-1))  # [R,1,d]
+        q = query.view(rows, 1, h, d // h).transpose(1, 2)  # [R, H, 1, d/H]
+        compat = (q @ keys.glimpse_k) / math.sqrt(d // h)  # [R, H, 1, n+1]
+        compat = compat.masked_fill(mask[:, None, None, :], float("-inf"))
+        heads = torch.softmax(compat, dim=-1) @ keys.glimpse_v  # [R, H, 1, d/H]
+        glimpse = self.project_out(heads.transpose(1, 2).reshape(rows, 1, d))
+        # fp32 from here even under bf16 autocast: the choice is made on these.
+        logits = (glimpse @ keys.logit_k).squeeze(1).float() / math.sqrt(d)
+        logits = self.config.tanh_clip * torch.tanh(logits)
+        return torch.log_softmax(logits.masked_fill(mask, float("-inf")), dim=-1)
+
+    def route_log_likelihood(self, batch: SubproblemBatch, actions: Tensor) -> Tensor:
+        """Teacher forcing: log p of given routes, step by step ([B, T+1] float32).
+
+        actions: [B, T] node indices (1-based slots, 0 = depot) of each route in
+        visiting order, padded with 0 after its end; the step after the last task
+        is the return to the depot, which is scored too (a route also has to learn
+        when to stop). Entry t of the result is log p(actions[:, t]) given the route
+        so far; steps after the return are 0. A node the mask forbids at its step
+        (an infeasible label) gives -inf, so labels must pass the checker first.
+        """
+        if actions.dim() != 2 or actions.shape[0] != batch.size:
+            raise ValueError(
+                f"actions must be [B, T] with B = {batch.size}, got {tuple(actions.shape)}"
+            )
+        emb = self.encode(batch)
+        valid = batch.node_valid.to(emb.dtype)
+        graph = (emb * valid[..., None]).sum(1) / valid.sum(1, keepdim=True)
+        keys = self._keys(emb, graph)
+        b = batch.size
+        route = torch.cat([actions, actions.new_zeros(b, 1)], dim=1)  # the return step
+        state = OPState.initialize(batch)
+        out: list[Tensor] = []
+        for t in range(route.shape[1]):
+            logp = self._step_log_probs(keys, emb, state)
+            chosen = logp.gather(1, route[:, t : t + 1]).squeeze(1)
+            # A finished route is forced to the depot: log p = 0 (as in forward).
+            out.append(torch.where(state.finished, torch.zeros_like(chosen), chosen))
+            state = state.update(route[:, t])
+        return torch.stack(out, dim=1)
 
 
 def routes_from_actions(actions: Tensor, task_ids: Tensor) -> list[list[int]]:

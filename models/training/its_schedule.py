@@ -31,9 +31,19 @@ from dataclasses import dataclass
 from typing import Literal
 
 StepKind = Literal[
-    "pretrain_lower", "train_upper", "generate_lower_data", "train_lower", "refresh_baseline"
+    "pretrain_lower",
+    "train_upper",
+    "generate_lower_data",
+    "train_lower",
+    "refresh_baseline",
+    "generate_labels",
+    "imitate_upper",
+    "generate_lower_labels",
+    "imitate_lower",
 ]
-Phase = Literal["pretrain", "intensive", "alternate", "independent", "lower-only"]
+Phase = Literal["pretrain", "imitate", "intensive", "alternate", "independent", "lower-only"]
+Placement = Literal["after-pretrain", "replace-pretrain"]
+PLACEMENTS: tuple[Placement, ...] = ("after-pretrain", "replace-pretrain")
 Variant = Literal[
     "its",  # the full strategy
     "no-pretrain",  # ablation "ITS/pre-training"
@@ -61,8 +71,20 @@ class ITSConfig:
     intensive_epochs: int = 8
     continuous_epochs: int = 4
     variant: Variant = "its"
+    #: Epochs of imitation of a teacher (not in the paper; 0: the paper's ITS). They
+    #: run before upper epoch 1: after the pre-training, or in its place.
+    imitate_upper_epochs: int = 0
+    imitate_lower_epochs: int = 0
+    imitate_placement: Placement = "after-pretrain"
 
     def __post_init__(self) -> None:
+        if self.imitate_upper_epochs < 0 or self.imitate_lower_epochs < 0:
+            raise ValueError("its: imitate_upper_epochs and imitate_lower_epochs must be >= 0")
+        if self.imitate_placement not in PLACEMENTS:
+            raise ValueError(
+                f"its: imitate_placement must be one of {PLACEMENTS}, "
+                f"got {self.imitate_placement!r}"
+            )
         if self.pretrain_epochs < 0 or self.epochs < 0:
             raise ValueError("its: pretrain_epochs and epochs must be >= 0")
         if self.intensive_epochs < 0:
@@ -94,8 +116,12 @@ class Step:
 
 def its_schedule(cfg: ITSConfig) -> Iterator[Step]:
     """Yield the steps of Algorithm 1 in order (a pure function of ``cfg``)."""
+    imitates = cfg.imitate_upper_epochs + cfg.imitate_lower_epochs > 0
     pretrain = (
-        0 if cfg.variant in ("no-pretrain", "no-pretrain-no-intensive") else cfg.pretrain_epochs
+        0
+        if cfg.variant in ("no-pretrain", "no-pretrain-no-intensive")
+        or (imitates and cfg.imitate_placement == "replace-pretrain")
+        else cfg.pretrain_epochs
     )
     intensive = (
         0 if cfg.variant in ("no-intensive", "no-pretrain-no-intensive") else cfg.intensive_epochs
@@ -111,6 +137,10 @@ def its_schedule(cfg: ITSConfig) -> Iterator[Step]:
         # the first upper t-test would reward the pretraining, not the upper policy.
         yield Step(index, "refresh_baseline", "pretrain", 0)
         index += 1
+    if imitates:
+        for step in imitation_steps(cfg, index):
+            yield step
+            index += 1
     for e in range(1, cfg.epochs + 1):
         if cfg.variant == "lower-only":
             # At V = 4 the greedy lower routes lose more tasks than the allocation
@@ -146,6 +176,30 @@ def its_schedule(cfg: ITSConfig) -> Iterator[Step]:
         # its evaluation values recomputed, before the next upper epoch challenges it.
         yield Step(index, "refresh_baseline", phase, e)
         index += 1
+
+
+def imitation_steps(cfg: ITSConfig, first: int) -> Iterator[Step]:
+    """The imitation phase from schedule position ``first``: the teacher labels the
+    training instances, the upper layer imitates them; then the teacher routes the
+    subsets of the (imitated) upper policy's own allocations, which the lower layer
+    imitates, since those are the subsets it will route. ``slice_index`` numbers
+    each layer's imitation epochs (of ``n_slices``). The closing ``refresh_baseline``
+    makes the imitated pair the upper layer's rollout baseline."""
+    index = first
+    u, lo = cfg.imitate_upper_epochs, cfg.imitate_lower_epochs
+    if u:
+        yield Step(index, "generate_labels", "imitate", 0)
+        index += 1
+        for k in range(u):
+            yield Step(index, "imitate_upper", "imitate", 0, -1, k, u)
+            index += 1
+    if lo:
+        yield Step(index, "generate_lower_labels", "imitate", 0)
+        index += 1
+        for k in range(lo):
+            yield Step(index, "imitate_lower", "imitate", 0, -1, k, lo)
+            index += 1
+    yield Step(index, "refresh_baseline", "imitate", 0)
 
 
 def paper_its_config(n_uavs: int, epochs: int = 100) -> ITSConfig:

@@ -32,6 +32,12 @@ from models.seeding import derive_seed
 from models.training.baseline_factory import build_baseline
 from models.training.baselines import RolloutBaseline, WarmupBaseline, greedy_costs
 from models.training.config import TrainingSetup, require_device
+from models.training.imitation import ImitationSettings, LowerLabels, UpperLabels
+from models.training.imitation_layers import (
+    LayerImitation,
+    imitate_lower_epoch,
+    imitate_upper_epoch,
+)
 from models.training.protocols import Dataset
 from models.training.reinforce import ReinforceTrainer
 from models.training.stored_instances import StoredInstances
@@ -251,6 +257,7 @@ class UpperLayer:
             precision=config.precision,
             entropy_bonus=config.upper.entropy_bonus,
         )
+        self.imitation = LayerImitation(upper, config.seed + 2, config.precision)
 
     def _eval_set(self, k: int) -> UpperData:
         size, seed = (
@@ -283,6 +290,23 @@ class UpperLayer:
             # later refresh with a retrained lower layer must beat (pipeline.tracking).
             metrics["baseline/upper_eval_objective"] = -float(rollout.values.mean())
         return metrics
+
+    def imitate_epoch(self, labels: UpperLabels, settings: ImitationSettings) -> dict[str, float]:
+        """One imitation epoch on teacher allocations, then the greedy validation."""
+        metrics = imitate_upper_epoch(self.imitation, self.upper, labels, settings)
+        metrics["upper/val_greedy_objective"] = -float(
+            greedy_costs(self.policy, self.validation(), 256).mean()
+        )
+        return metrics
+
+    def adopt_baseline(self) -> dict[str, float]:
+        """Make the current pair (the imitated one) the rollout baseline: the REINFORCE
+        epochs after imitation must beat it, not the policy from before."""
+        rollout = self._rollout()
+        if rollout is None:
+            return {}
+        rollout.set_policy(self.policy, -1)
+        return {"baseline/upper_eval_objective": -float(rollout.values.mean())}
 
     def _rollout(self) -> RolloutBaseline[Any] | None:
         bl = self.trainer.baseline
@@ -318,11 +342,13 @@ class UpperLayer:
             "upper": self.upper.state_dict(),
             "lower": self.lower.state_dict(),
             "trainer": self.trainer.state_dict(),
+            "imitation": self.imitation.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.lower.load_state_dict(state["lower"])
         self.trainer.load_state_dict(state["trainer"])  # also the upper's weights
+        self.imitation.load_state_dict(state.get("imitation"))
         self.lower.eval()
 
 
@@ -367,6 +393,7 @@ class LowerLayer:
             world=world,
             precision=config.precision,
         )
+        self.imitation = LayerImitation(lower, config.seed + 3, config.precision)
 
     def _eval_set(self, k: int) -> Dataset[Any]:
         cfg, p = self.config, self.config.problem
@@ -409,16 +436,32 @@ class LowerLayer:
         self.upper.load_state_dict(state)
         self.upper.eval()
 
+    def imitate_epoch(self, labels: LowerLabels, settings: ImitationSettings) -> dict[str, float]:
+        """One imitation epoch on teacher routes, then the pair's greedy validation
+        objective (this layer's copy of the upper policy allocates)."""
+        metrics = imitate_lower_epoch(self.imitation, self.lower, labels, settings)
+        cfg = self.config
+        val = (
+            self.instances.validation(cfg.device)
+            if self.instances is not None
+            else upper_instances(cfg, cfg.upper.val_size, cfg.val_seed)
+        )
+        pair = DLDRLPolicy(self.upper, self.lower, cfg.layout)
+        metrics["lower/val_greedy_objective"] = -float(greedy_costs(pair, val, 256).mean())
+        return metrics
+
     def state_dict(self) -> dict[str, Any]:
         return {
             "lower": self.lower.state_dict(),
             "upper": self.upper.state_dict(),
             "trainer": self.trainer.state_dict(),
             "use_allocations": self.use_allocations,
+            "imitation": self.imitation.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.upper.load_state_dict(state["upper"])
         self.use_allocations = bool(state["use_allocations"])
         self.trainer.load_state_dict(state["trainer"])
+        self.imitation.load_state_dict(state.get("imitation"))
         self.lower.eval()

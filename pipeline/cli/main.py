@@ -28,6 +28,7 @@ COMMANDS = [
     "curves",
     "pretrain",
     "its",
+    "labels",
     "evaluate",
     "register",
     "bench",

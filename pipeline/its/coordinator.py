@@ -46,6 +46,7 @@ from models.training.its_schedule import Step, its_schedule
 from models.training.lower_data import ShardSpec
 from pipeline.config import ITSRunConfig
 from pipeline.its.checkpoints import solver_payload
+from pipeline.its.imitation_ray import RayImitationSteps
 from pipeline.its.runner import CHANGES, Metrics, progress_line, run_step, step_row
 from pipeline.its.shard_plan import dataset_id, shard_plan, slice_shards
 from storage.checkpoints import save_checkpoint
@@ -101,8 +102,9 @@ class _Generation:
 Callback = Callable[[Step, dict[str, float]], None]
 
 
-class ITSController:
-    """Runs one ITS training on a Ray cluster; see the module docstring."""
+class ITSController(RayImitationSteps):
+    """Runs one ITS training on a Ray cluster; see the module docstring (the
+    imitation phase's steps are :class:`~pipeline.its.imitation_ray.RayImitationSteps`)."""
 
     def __init__(
         self,
@@ -277,10 +279,6 @@ class ITSController:
 
     def train_upper(self, step: Step) -> Metrics:
         return dict(self._call("upper", "train_upper", step.epoch))
-
-    def refresh_baseline(self, step: Step) -> Metrics:
-        lower_w = self.learners["lower"][0].weights.remote()
-        return dict(self._call("upper", "refresh_baseline", lower_w))
 
     def generate_lower_data(self, step: Step) -> Metrics:
         """Hand the shards to the rollout workers and return at once: the lower

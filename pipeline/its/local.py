@@ -41,14 +41,22 @@ from models.upper.allocation_model import AllocationPolicy, UpperModelConfig
 from models.upper.fleet_model import build_upper
 from pipeline.config import ITSRunConfig, resumed_config
 from pipeline.its.checkpoints import solver_payload
+from pipeline.its.imitation_plan import (
+    check_imitation,
+    generate,
+    lower_label_run,
+    upper_label_run,
+)
 from pipeline.its.runner import Metrics, progress_line, run_step, step_row
 from pipeline.its.shard_plan import shard_plan, slice_shards
+from pipeline.labels.generate import LabelRun, generate_local
 from storage.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from storage.instance_source import (
     check_same_instance_set,
     instance_set_record,
     open_training_instances,
 )
+from storage.label_store import read_lower_labels, read_upper_labels
 from storage.model_files import init_weights
 from storage.subset_store import shard_table, table_to_subproblems
 
@@ -101,6 +109,9 @@ class ITSRun:
     #: what the checkpoint records of it (URI, sha256), checked on resume.
     instances: StoredInstances | None = None
     instance_set: dict[str, Any] = field(default_factory=dict)
+    #: Where the imitation phase's label shards go, and the tag of this run's own.
+    label_root: str = ""
+    label_tag: str = "local"
 
     # -- construction --------------------------------------------------------
     @classmethod
@@ -200,7 +211,32 @@ class ITSRun:
         return metrics
 
     def refresh_baseline(self, step: Step) -> Metrics:
+        if step.phase == "imitate":
+            return self.upper_layer.adopt_baseline()
         return self.upper_layer.refresh_baseline()
+
+    # -- the imitation phase (imitation_plan: the label datasets) -------------------
+    def generate_labels(self, step: Step) -> Metrics:
+        run = upper_label_run(self.config, self.label_root)
+        return generate(run, lambda r: generate_local(r, progress=None), step, "labels")
+
+    def imitate_upper(self, step: Step) -> Metrics:
+        run = upper_label_run(self.config, self.label_root)
+        labels = read_upper_labels(run.root, run.dataset_id)
+        return self.upper_layer.imitate_epoch(labels, self.config.imitate.settings)
+
+    def _lower_labels(self) -> LabelRun:
+        weights = {k: v.detach().cpu() for k, v in self.upper.state_dict().items()}
+        return lower_label_run(self.config, self.label_root, weights, self.label_tag)
+
+    def generate_lower_labels(self, step: Step) -> Metrics:
+        run = self._lower_labels()
+        return generate(run, lambda r: generate_local(r, progress=None), step, "lower_labels")
+
+    def imitate_lower(self, step: Step) -> Metrics:
+        run = self._lower_labels()
+        labels = read_lower_labels(run.root, run.dataset_id)
+        return self.lower_layer.imitate_epoch(labels, self.config.imitate.settings)
 
     # -- persistence -------------------------------------------------------------
     def checkpoint_payload(self) -> dict[str, Any]:
@@ -313,6 +349,9 @@ def run_its_local(
         run.instance_set = instance_set_record(uri) if uri else {}
         if callbacks is None:
             curve.write_text("")
+    check_imitation(run.config)
+    run.label_root = run.config.imitate.label_store or str(out.with_suffix(".labels"))
+    run.label_tag = out.stem
     steps = list(its_schedule(run.config.its))
     if make_callbacks is not None:  # e.g. MLflow, which needs the run (and its run id)
         callbacks = make_callbacks(run)

@@ -29,6 +29,10 @@ CHANGES: dict[StepKind, frozenset[str]] = {
     "generate_lower_data": frozenset({"lower"}),  # the lower side's copy of the upper policy
     "train_lower": frozenset({"lower"}),
     "refresh_baseline": frozenset({"upper"}),  # the upper side's copy of the lower model
+    "generate_labels": frozenset(),  # the labels are in the store
+    "imitate_upper": frozenset({"upper"}),
+    "generate_lower_labels": frozenset({"lower"}),  # the lower side's copy of the upper policy
+    "imitate_lower": frozenset({"lower"}),
 }
 
 
@@ -44,6 +48,14 @@ class Backend(Protocol):
     def train_lower(self, step: Step) -> Metrics: ...
 
     def refresh_baseline(self, step: Step) -> Metrics: ...
+
+    def generate_labels(self, step: Step) -> Metrics: ...
+
+    def imitate_upper(self, step: Step) -> Metrics: ...
+
+    def generate_lower_labels(self, step: Step) -> Metrics: ...
+
+    def imitate_lower(self, step: Step) -> Metrics: ...
 
 
 #: The kernel's CPU time counters (Linux).
