@@ -244,6 +244,8 @@ class ITSRun:
             **solver_payload(self.config, self.upper.state_dict(), self.lower.state_dict()),
             "upper_trainer": self.upper_trainer.state_dict(),
             "lower_trainer": self.lower_trainer.state_dict(),
+            "upper_imitation": self.upper_layer.imitation.state_dict(),
+            "lower_imitation": self.lower_layer.imitation.state_dict(),
             "cursor": self.cursor,
             "lower_shards": [_table_bytes(table) for table in self.lower_shards],
             "history": self.history,
@@ -269,6 +271,8 @@ class ITSRun:
         run.history = [migrate_row(r) for r in ckpt["history"]]
         run.upper_trainer.load_state_dict(ckpt["upper_trainer"])
         run.lower_trainer.load_state_dict(ckpt["lower_trainer"])
+        run.upper_layer.imitation.load_state_dict(ckpt.get("upper_imitation"))
+        run.lower_layer.imitation.load_state_dict(ckpt.get("lower_imitation"))
         run.policy.lower.eval()
         run.cursor = int(ckpt["cursor"])
         run.wall_s = float(ckpt["wall_s"])
