@@ -58,6 +58,12 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         metavar="T",
         help="torch threads, 0 = default",
     )
+    t.add_argument(
+        "--imitate",
+        action="store_true",
+        help="also time an imitation step (teacher-forced cross-entropy, the fast "
+        "precision): imitation_inst_per_s",
+    )
     t.add_argument("--json", action="store_true", help="print one JSON line")
 
 
@@ -67,6 +73,13 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     result = compare_steps(args.layer, args.tasks, args.uavs, args.batch, args.steps, args.device)
     result["allocator"] = allocator.active()  # both steps ran under it (one process)
+    if args.imitate:
+        from models.training.imitation_speed import imitation_inst_per_s
+
+        speed = imitation_inst_per_s(
+            args.layer, args.tasks, args.uavs, args.batch, "auto", args.steps, args.device
+        )
+        result["imitation_inst_per_s"] = round(speed, 1)
     if args.json:
         print(json.dumps(result), flush=True)
         return 0
@@ -82,4 +95,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"  fp32 reference step: {result['reference_inst_per_s']:.1f} {unit}/s")
     ratio = result["fast_inst_per_s"] / max(result["reference_inst_per_s"], 1e-9)
     print(f"  speed-up: {ratio:.2f}x")
+    if args.imitate:
+        im = result["imitation_inst_per_s"]
+        print(
+            f"  imitation step: {im:.1f} {unit}/s "
+            f"({im / max(result['fast_inst_per_s'], 1e-9):.2f}x the RL step)"
+        )
     return 0

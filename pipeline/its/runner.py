@@ -121,7 +121,8 @@ def step_row(step: Step, metrics: Metrics) -> dict[str, Any]:
 
 def progress_line(step: Step, total: int, metrics: Metrics) -> str:
     """The line both executors print after a step: objectives and seconds."""
-    shown = {k: round(v, 4) for k, v in metrics.items() if k.endswith(("objective", "_s"))}
+    ends = ("objective", "_s", "imitation_loss", "imitation_accuracy", "labels/rows")
+    shown = {k: round(v, 4) for k, v in metrics.items() if k.endswith(ends)}
     line = f"[{step.index + 1}/{total}] {step.phase} {step.kind} e={step.epoch} {shown}"
     steal = metrics.get(f"time/{step.kind}_steal_fraction", 0.0)
     if steal >= SHOWN_STEAL:

@@ -91,8 +91,9 @@ def test_a_route_the_mask_forbids_is_skipped_not_infinite(labels):
     batch, actions = labels.batch([0, 1, 2])
     # Row 0 now has D = 0: its route cannot be flown at all.
     short = torch.tensor([0.0, 2.0, 2.0], dtype=torch.float64)
-    batch = type(batch)(batch.coords, batch.prizes, batch.node_valid, batch.choosable, short,
-                        batch.task_ids)
+    batch = type(batch)(
+        batch.coords, batch.prizes, batch.node_valid, batch.choosable, short, batch.task_ids
+    )
     loss, stats = lower_imitation_loss(model, batch, actions, LowerImitation("better", False))
     assert torch.isfinite(loss)
     assert stats["skipped"] == 1.0
@@ -129,7 +130,10 @@ def test_a_resumed_trainer_continues_exactly(labels):
     sa = ta.train_epoch(len(labels), 16, lower_loss_fn(a, labels, LowerImitation(), ta.generator))
     sb = tb.train_epoch(len(labels), 16, lower_loss_fn(b, labels, LowerImitation(), tb.generator))
     assert sa.loss == sb.loss
-    assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+    assert all(
+        torch.equal(x, y)
+        for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=False)
+    )
 
 
 def _upper_case(seed: int) -> tuple[AllocationPolicy, torch.Tensor, torch.Tensor]:

@@ -219,3 +219,28 @@ def test_missions_block_runs_as_written(clone_dir: Path) -> None:
     chao = load_instances(ROOT / "benchmarks" / "data" / "chao_set4" / "p4.3.k.txt")
     assert check_all(chao, load_solutions(clone_dir / "p4.3.k-pyvrp.json"))[0].feasible
     assert (clone_dir / "p4.3.k.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_imitate_block_runs_as_written(clone_dir: Path, tmp_path: Path) -> None:
+    """Labels first, then the tiny imitation config, which finds them in its label
+    store and solves nothing again for the upper layer."""
+    from storage.checkpoints import load_checkpoint
+
+    (clone_dir / "configs").symlink_to(ROOT / "configs")
+    env = {**os.environ, "DLDRL_HOME": str(tmp_path / "home")}
+    env.pop("MLFLOW_TRACKING_URI", None)
+    commands = readme_block("imitate")
+    assert len(commands) == 2
+    for command in commands:
+        proc = subprocess.run(
+            ["bash", "-c", command], cwd=clone_dir, env=env, capture_output=True, text=True,
+            timeout=600,
+        )  # fmt: skip
+        assert proc.returncode == 0, f"{command}\n{proc.stdout}\n{proc.stderr}"
+        assert "Traceback" not in proc.stderr
+    ckpt = load_checkpoint(clone_dir / "runs" / "im.pt")
+    rows = {r["kind"]: r for r in ckpt["history"]}
+    assert rows["generate_labels"]["labels/reused"] == 1.0  # the first command's labels
+    assert rows["imitate_lower"]["lower/imitation_loss"] > 0
+    assert ckpt["cursor"] == len(ckpt["history"])

@@ -6,6 +6,7 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
+from models.lower.subproblems import Subproblem
 from models.problem.generate import uniform_coords
 from storage.datasets import DatasetReader, DatasetWriter
 from storage.label_store import (
@@ -21,7 +22,6 @@ from storage.label_store import (
 )
 from storage.manifest import ShardCorruptError
 from storage.subset_store import SCHEMA, subsets_to_table
-from models.lower.subproblems import Subproblem
 
 COORDS = uniform_coords(1, 0, 2, 5)  # 2 instances of 5 tasks
 ROUTES = [[[3, 0], [4]], [[], [1, 2, 0]]]

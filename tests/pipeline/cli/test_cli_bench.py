@@ -25,6 +25,18 @@ def test_bench_train_prints_one_json_line(layer: str, capsys: pytest.CaptureFixt
     assert result["bf16"] is (resolve_precision("auto", "cpu") == "bf16")
 
 
+@pytest.mark.parametrize("layer", ["upper", "lower"])
+def test_bench_train_times_an_imitation_step_too(
+    layer: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["bench", "train", "--tasks", "8", "--uavs", "2", "--batch", "4", "--steps", "1"]
+    assert main([*argv, "--layer", layer, "--imitate", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["imitation_inst_per_s"] > 0
+    assert main([*argv, "--layer", layer, "--imitate"]) == 0
+    assert "x the RL step" in capsys.readouterr().out
+
+
 def test_bench_train_human_output(capsys: pytest.CaptureFixture[str]) -> None:
     argv = ["bench", "train", "--tasks", "6", "--uavs", "2", "--batch", "2", "--steps", "1"]
     assert main(argv) == 0

@@ -58,18 +58,26 @@ def local(config, tmp_path_factory):
 def test_the_schedule_imitates_in_place_of_the_pretraining(config):
     kinds = [s.kind for s in its_schedule(config.its)]
     assert kinds[:7] == [
-        "generate_labels", "imitate_upper", "imitate_upper", "generate_lower_labels",
-        "imitate_lower", "imitate_lower", "refresh_baseline",
+        "generate_labels",
+        "imitate_upper",
+        "imitate_upper",
+        "generate_lower_labels",
+        "imitate_lower",
+        "imitate_lower",
+        "refresh_baseline",
     ]
     assert "pretrain_lower" not in kinds
 
 
 def test_imitation_lowers_each_layers_supervised_loss(local):
     run, _ = local
-    rows = {k: [r for r in run.history if r["kind"] == k] for k in ("imitate_upper", "imitate_lower")}
+    rows = {
+        k: [r for r in run.history if r["kind"] == k] for k in ("imitate_upper", "imitate_lower")
+    }
     for kind, layer in (("imitate_upper", "upper"), ("imitate_lower", "lower")):
         losses = [r[f"{layer}/imitation_loss"] for r in rows[kind]]
-        assert len(losses) == 2 and losses[1] < losses[0], (kind, losses)
+        assert len(losses) == 2
+        assert losses[1] < losses[0], (kind, losses)
     assert rows["imitate_upper"][0]["upper/imitation_labelled"] > 0
 
 
@@ -102,12 +110,13 @@ def test_the_ray_coordinator_runs_the_same_phase(config, local, tmp_path, local_
 def test_dldrl_its_runs_the_config(tmp_path, capsys):
     assert main(["its", "--config", str(CONFIG), "--out", str(tmp_path / "run.pt")]) == 0
     out = capsys.readouterr().out
-    assert "imitate imitate_lower" in out and "step 11/11" in out
+    assert "imitate imitate_lower" in out
+    assert "step 11/11" in out
 
 
 def test_what_the_phase_cannot_do_is_refused_up_front(config):
     stored = from_dict(ITSRunConfig, {"problem": {"instances": "file:///x.zarr"}}, "c", base=config)
-    with pytest.raises(InputError, match="problem.instances"):
+    with pytest.raises(InputError, match=r"problem\.instances"):
         check_imitation(stored)
     with pytest.raises(ConfigError, match="imitate_placement"):
         from_dict(ITSRunConfig, {"its": {"imitate_placement": "last"}}, "c")

@@ -19,13 +19,13 @@ from pipeline.labels.teacher import (
     label_dataset_id,
 )
 from storage.datasets import DatasetReader
-from storage.manifest import MANIFEST_FILE, SIDECAR_SUFFIX
 from storage.label_store import (
     INSTANCE_LABELS,
     SUBSET_LABELS,
     table_to_instance_labels,
     table_to_subset_labels,
 )
+from storage.manifest import MANIFEST_FILE, SIDECAR_SUFFIX
 
 #: Reproducible: PyVRP stops after 30 iterations, not at a time limit.
 TEACHER = Teacher("pyvrp", iterations=30)
@@ -34,8 +34,14 @@ UPPER = UpperModelConfig(n_uavs=2, embed_dim=16, n_heads=2, n_layers=1, ff_hidde
 
 def _instance_run(root, count=24) -> LabelRun:
     build = InstanceLabelShard(TEACHER, seed=4, instances=count, per_shard=8, n_tasks=10, n_uavs=2)
-    return LabelRun(str(root), label_dataset_id("instance-labels", build), INSTANCE_LABELS,
-                    build.shards, build, 4)
+    return LabelRun(
+        str(root),
+        label_dataset_id("instance-labels", build),
+        INSTANCE_LABELS,
+        build.shards,
+        build,
+        4,
+    )
 
 
 def _subset_run(root) -> LabelRun:
@@ -44,8 +50,14 @@ def _subset_run(root) -> LabelRun:
     torch.manual_seed(0)
     weights = AllocationPolicy(UPPER).state_dict()
     build = SubsetLabelShard(TEACHER, UPPER, weights, seed=6, instances=12, per_shard=4, n_tasks=10)
-    return LabelRun(str(root), label_dataset_id("subset-labels", build, "t"), SUBSET_LABELS,
-                    build.shards, build, 6)
+    return LabelRun(
+        str(root),
+        label_dataset_id("subset-labels", build, "t"),
+        SUBSET_LABELS,
+        build.shards,
+        build,
+        6,
+    )
 
 
 def _tables(run: LabelRun) -> list[pa.Table]:
@@ -55,7 +67,8 @@ def _tables(run: LabelRun) -> list[pa.Table]:
 def test_every_label_is_a_solution_the_checker_accepts(tmp_path):
     run = _instance_run(tmp_path)
     manifest = generate_local(run, progress=None)
-    assert manifest.total_rows == 24 and len(manifest.shards) == 3
+    assert manifest.total_rows == 24
+    assert len(manifest.shards) == 3
     for table in _tables(run):
         rows = table_to_instance_labels(table)
         for k in range(len(rows.instance)):
@@ -81,7 +94,8 @@ def test_a_stopped_generation_writes_only_its_missing_shards(tmp_path, capsys):
     (tmp_path / run.dataset_id / f"shard-00001.parquet{SIDECAR_SUFFIX}").unlink()
     out = io.StringIO()
     generate_local(run, progress=out)
-    assert out.getvalue().count("written") == 1 and "shard 1 written" in out.getvalue()
+    assert out.getvalue().count("written") == 1
+    assert "shard 1 written" in out.getvalue()
     after = _tables(run)
     for a, b in zip(before, after, strict=True):
         assert a.drop_columns(["teacher_s"]).equals(b.drop_columns(["teacher_s"]))
@@ -96,7 +110,8 @@ def test_subset_labels_route_each_uav_of_the_policys_allocation(tmp_path):
         subs += len(s)
         routes += sum(1 for x in r if x)
         assert sorted(table.column("instance").to_pylist()) == table.column("instance").to_pylist()
-    assert subs == 12 * 2 and routes > 0
+    assert subs == 12 * 2
+    assert routes > 0
 
 
 @pytest.mark.distributed
@@ -129,14 +144,29 @@ def test_a_bad_teacher_is_refused_with_its_reason(kwargs, message):
 
 
 def test_the_labels_command_writes_then_resumes_a_store(tmp_path, capsys):
-    args = ["labels", "--store", str(tmp_path), "--tasks", "8", "--uavs", "2", "--count", "6",
-            "--shard-instances", "3", "--iterations", "20"]
+    args = [
+        "labels",
+        "--store",
+        str(tmp_path),
+        "--tasks",
+        "8",
+        "--uavs",
+        "2",
+        "--count",
+        "6",
+        "--shard-instances",
+        "3",
+        "--iterations",
+        "20",
+    ]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "6 instances in 2 shards complete" in out
     assert main(args) == 0  # a second run finds the dataset complete
     again = capsys.readouterr().out
-    assert "written" not in again and "6 instances in 2 shards complete" in again
+    assert "written" not in again
+    assert "6 instances in 2 shards complete" in again
     assert main([*args[:-2], "--teacher", "nope"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "unknown method 'nope'" in err[0]
+    assert len(err) == 1
+    assert "unknown method 'nope'" in err[0]
