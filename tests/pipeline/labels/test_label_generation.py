@@ -170,3 +170,17 @@ def test_the_labels_command_writes_then_resumes_a_store(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert "unknown method 'nope'" in err[0]
+
+
+def test_our_own_model_refined_by_pyvrp_can_teach(tmp_path):
+    """The teacher that lets the project improve itself: DL-DRL, then PyVRP warm-started
+    from its solution; every label still passes the checker (checked in the builder)."""
+    teacher = Teacher(
+        "dl-drl", time_limit=None, model="checkpoints/dldrl-cont2-u4-n80.pt", refine_time=0.05
+    )
+    assert teacher.describe() == "dl-drl -> pyvrp 0.05 s"
+    build = InstanceLabelShard(teacher, seed=2, instances=2, per_shard=2, n_tasks=12, n_uavs=4)
+    rows = table_to_instance_labels(build(0))
+    assert len(rows.routes) == 2
+    assert all(len(r) == 4 for r in rows.routes)
+    assert (rows.objective == (rows.uav >= 0).sum(1)).all()
