@@ -201,10 +201,15 @@ def _lower_model(options: SolveOptions) -> AttentionModel:
 
 
 def _solve_am(instances: list[Instance], options: SolveOptions) -> list[Solution]:
+    """The lower model (of a lower or a DL-DRL checkpoint) on each instance, shown at
+    the D it was trained at where the tasks then fit the unit square."""
     from models.lower.solve import solve_single_uav
+    from storage.model_files import load_lower_router
 
+    assert options.model is not None  # SolveOptions requires it for this method
+    model, train_distance = load_lower_router(options.model, options.device)
     return solve_single_uav(
-        _lower_model(options),
+        model,
         instances,
         options.decode,
         options.sample_count,
@@ -212,6 +217,7 @@ def _solve_am(instances: list[Instance], options: SolveOptions) -> list[Solution
         options.generator(),
         method="am",
         augment=options.augment,
+        train_distance=train_distance,
     )
 
 

@@ -4,17 +4,25 @@ The pure core builds models from weights it is given; this module is where those
 weights come from when a config names a file: ``lower_init`` and ``upper_init`` of
 an ITS run, the ``--model`` of ``dldrl solve``. Every mismatch is a
 :class:`~storage.checkpoints.CheckpointError` naming the file.
+
+A lower layer routes well only at the range it was trained at, so
+:func:`load_lower_router` also gives that D (the problem's ``max_distance`` in the
+checkpoint's run or training config), for ``dldrl solve --method am`` to show
+every instance at it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
+from typing import Any
 
 import torch
 
 from models.configs import from_dict
 from models.lower.attention_model import AttentionModel, LowerModelConfig
+from models.problem.normalise import DEFAULT_TRAIN_DISTANCE
 from models.training.config import TrainingSetup
 from models.upper.allocation_model import UpperModelConfig
 from storage.checkpoints import CheckpointError, load_checkpoint
@@ -29,7 +37,35 @@ def load_lower_model(path: str | Path, device: str = "cpu") -> AttentionModel:
     trained inside ITS routes the subsets an upper policy makes, which is a better
     start for another fleet size than one pretrained on uniform OP20.
     """
+    return _lower_model(load_checkpoint(path, device), path, device)
+
+
+def load_lower_router(path: str | Path, device: str = "cpu") -> tuple[AttentionModel, float]:
+    """The lower model of checkpoint ``path`` (as :func:`load_lower_model`) and the
+    range D of the instances it was trained on.
+
+    D is the problem's ``max_distance``: ``run_config`` for a DL-DRL checkpoint,
+    ``train_config`` for a pretrained lower layer; a file that records neither (an
+    older or hand-made one) gets :data:`DEFAULT_TRAIN_DISTANCE`, the D of every
+    shipped model. An ITS run on a stored instance set records the D of its
+    pretraining only (its instances keep their own).
+    """
     ckpt = load_checkpoint(path, device)
+    return _lower_model(ckpt, path, device), _train_distance(ckpt, path)
+
+
+def _train_distance(ckpt: dict[str, Any], path: str | Path) -> float:
+    config = ckpt.get("run_config") or ckpt.get("train_config")
+    problem = config.get("problem") if isinstance(config, dict) else None
+    if not isinstance(problem, dict) or "max_distance" not in problem:
+        return DEFAULT_TRAIN_DISTANCE
+    d = problem["max_distance"]
+    if isinstance(d, bool) or not isinstance(d, int | float) or not (math.isfinite(d) and d > 0):
+        raise CheckpointError(f"{path}: problem.max_distance must be a number > 0, got {d!r}")
+    return float(d)
+
+
+def _lower_model(ckpt: dict[str, Any], path: str | Path, device: str) -> AttentionModel:
     if ckpt.get("layer") == "dldrl" and "lower_config" in ckpt and "lower" in ckpt:
         ckpt = {"layer": "lower", "model_config": ckpt["lower_config"], "model": ckpt["lower"]}
     if ckpt.get("layer") != "lower":

@@ -1,6 +1,9 @@
 """Solve single-UAV instances (orienteering) with the lower attention model alone.
 
-Instances are normalised (one scale factor for coordinates and D), grouped into
+Instances are normalised (one scale factor for coordinates and D: with
+``train_distance``, D becomes the model's training D where the tasks then fit the
+unit square, :func:`~models.problem.normalise.normalise_to_range`; without, the
+bounding box becomes the unit square), grouped into
 batches of equal task count, decoded greedily or best-of-K by sampling (and, with
 ``augment``, on up to 8 symmetric copies of each instance), and mapped back to the
 user's task indices; objective and lengths are recomputed in the
@@ -23,16 +26,20 @@ from models.lower.subproblems import Subproblem, pad_subproblems, symmetric_copi
 from models.problem.batching import decode_plan, same_size_chunks
 from models.problem.checker import evaluate_routes, length_limit
 from models.problem.instance import Instance, Solution
-from models.problem.normalise import normalise
+from models.problem.normalise import normalise, normalise_to_range
 
 
-def to_subproblem(instance: Instance) -> Subproblem:
-    """The normalised single-UAV subproblem of ``instance`` (prizes scaled to <= 1).
+def to_subproblem(instance: Instance, train_distance: float | None = None) -> Subproblem:
+    """The normalised single-UAV subproblem of ``instance`` (prizes scaled to <= 1),
+    at range ``train_distance`` where it fits (None: scaled by its extent).
 
     The model was trained on unit prizes; dividing by the largest prize keeps the
     prize feature in range and does not change which route collects most.
     """
-    norm, _ = normalise(instance)
+    if train_distance is None:
+        norm, _ = normalise(instance)
+    else:
+        norm, _ = normalise_to_range(instance, train_distance)
     top = float(norm.prizes.max()) if norm.n_tasks else 1.0
     return Subproblem(
         depot=norm.depot,
@@ -52,6 +59,7 @@ def solve_single_uav(
     generator: torch.Generator | None = None,
     method: str = "am",
     augment: int = 1,
+    train_distance: float | None = None,
 ) -> list[Solution]:
     """Route each single-UAV instance with ``model``.
 
@@ -63,6 +71,10 @@ def solve_single_uav(
             (:mod:`models.augment`); the best route within D on the original
             instance is kept, copy 0 being the instance itself. The attention model
             does not depend on the task order, so task orders add nothing here.
+        train_distance: the D ``model`` was trained at; each instance is shown at
+            that D where its tasks then fit the unit square (what ``--method am``
+            does). None scales each by its bounding box, which shows a subset
+            spanning half the square at twice its training D.
     """
     if isinstance(augment, bool) or not isinstance(augment, int):
         raise ValueError(f"augment must be an integer, got {augment!r}")
@@ -87,7 +99,8 @@ def solve_single_uav(
     device = next(model.parameters()).device
     for chunk in same_size_chunks(instances, per_batch):
         t0 = time.perf_counter()
-        batch = pad_subproblems([to_subproblem(instances[i]) for i in chunk]).to(device)
+        subs = [to_subproblem(instances[i], train_distance) for i in chunk]
+        batch = pad_subproblems(subs).to(device)
         if augment > 1:
             batch = symmetric_copies(batch, augment)
         with torch.no_grad():
