@@ -19,7 +19,8 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(VENV)/bin/dldrl demo
 
-# pytest exits 5 when it collects no tests; that is not a failure. Two workers
+# pytest exits 5 when it collects no tests: a failure for the main pass (an empty
+# collection must never show green), accepted only for the exclusive pass. Two workers
 # (pytest-xdist, whole files per worker so that module fixtures start once) fill the
 # two cores that single-threaded tests and Ray start-ups leave half idle; the tests
 # marked `exclusive` stop every Ray on the machine, so they run alone afterwards.
@@ -29,7 +30,8 @@ PYTEST := $(VENV)/bin/python -m pytest -q
 test: $(STAMP)
 	rc1=0; $(PYTEST) -n 2 --dist loadfile -m "not exclusive" --durations=15 || rc1=$$?; \
 	rc2=0; $(PYTEST) -m exclusive --durations=3 || rc2=$$?; \
-	for rc in $$rc1 $$rc2; do if [ $$rc -ne 0 ] && [ $$rc -ne 5 ]; then exit $$rc; fi; done
+	if [ $$rc1 -ne 0 ]; then exit $$rc1; fi; \
+	if [ $$rc2 -ne 0 ] && [ $$rc2 -ne 5 ]; then exit $$rc2; fi
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check . && $(VENV)/bin/mypy models pipeline storage classical workers benchmarks

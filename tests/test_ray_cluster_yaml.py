@@ -7,11 +7,10 @@ import json
 from pathlib import Path
 from typing import Any
 
+import jsonschema
 import pytest
-
-yaml = pytest.importorskip("yaml")
-jsonschema = pytest.importorskip("jsonschema")
-ray = pytest.importorskip("ray")
+import ray
+import yaml
 
 CLUSTER_YAML = Path(__file__).resolve().parents[1] / "ray_cluster.yaml"
 SCHEMA = Path(ray.__file__).parent / "autoscaler" / "ray-schema.json"

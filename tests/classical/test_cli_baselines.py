@@ -3,32 +3,23 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 from pathlib import Path
 
 import pytest
+from testkit import run_cli
 
 from models.configs import to_dict
 from models.lower.attention_model import AttentionModel, LowerModelConfig
 from models.problem.checker import check_all
 from models.problem.io import load_instances, load_solutions
-from pipeline.cli.main import main
 from storage.checkpoints import save_checkpoint
-
-
-def _run(argv: list[str]) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("baselines-cli")
     argv = ["generate", "--tasks", "15", "--uavs", "2", "--count", "3", "--seed", "4"]
-    code, _, err = _run([*argv, "--out", str(root / "inst.json")])
+    code, _, err = run_cli([*argv, "--out", str(root / "inst.json")])
     assert code == 0, err
     cfg = LowerModelConfig(embed_dim=16, n_heads=2, n_layers=1, ff_hidden=32)
     save_checkpoint(
@@ -53,14 +44,14 @@ CASES = {
 def test_solve_then_check(workdir, case):
     inst, out = workdir / "inst.json", workdir / f"{case}.json"
     extra = CASES[case].replace("{model}", str(workdir / "lower.pt")).split()
-    code, stdout, err = _run(["solve", str(inst), *extra, "--out", str(out)])
+    code, stdout, err = run_cli(["solve", str(inst), *extra, "--out", str(out)])
     assert code == 0, err
     assert "solved 3 instances" in stdout
     sols = load_solutions(out)
     results = check_all(load_instances(inst), sols)
     assert all(r.feasible for r in results), [r.errors for r in results]
     assert all(len(s.routes) == 2 for s in sols)
-    code, stdout, err = _run(["check", str(inst), str(out)])
+    code, stdout, err = run_cli(["check", str(inst), str(out)])
     assert code == 0, err
     assert "(0 failed)" in stdout
     if not case.startswith("kmeans-am"):  # the untrained model may stay home
@@ -70,13 +61,13 @@ def test_solve_then_check(workdir, case):
 def test_kmeans_am_without_model_is_a_clean_error(workdir):
     inst = workdir / "inst.json"
     argv = ["solve", str(inst), "--method", "kmeans-am", "--out", str(workdir / "x.json")]
-    code, _, err = _run(argv)
+    code, _, err = run_cli(argv)
     assert code == 2
     assert "--model" in err
 
 
 def test_bad_time_limit_is_a_usage_error(workdir):
     argv = ["solve", str(workdir / "inst.json"), "--method", "pyvrp", "--time-limit", "0"]
-    code, _, err = _run([*argv, "--out", str(workdir / "y.json")])
+    code, _, err = run_cli([*argv, "--out", str(workdir / "y.json")])
     assert code == 2
     assert "--time-limit" in err

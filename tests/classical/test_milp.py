@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from testkit import run_cli
 
 from classical.milp import check_size, solve_milp
 from classical.ortools_solver import solve_ortools
@@ -26,7 +27,6 @@ from models.problem.instance import Instance, Solution
 from models.problem.io import load_solutions, save_instances
 from pipeline import solvers
 from pipeline.cli import solve
-from pipeline.cli.main import main
 
 CLASSICAL = ["milp", "ortools", "pyvrp", "kmeans-vnd"]
 
@@ -160,29 +160,24 @@ def test_large_instances_are_refused_with_a_reason():
         solve_milp(inst)
 
 
-def _run(argv: list[str]) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
-
-
 def test_cli_prints_bounds_and_refuses_large_n(tmp_path: Path):
     small, big = tmp_path / "small.json", tmp_path / "big.json"
     save_instances(small, [_three_tasks(2), _unreachable()])
     save_instances(big, generate_instances(40, 2, 1, 0))
-    code, out, err = _run(["solve", str(small), "--method", "milp", "--out", str(tmp_path / "s")])
+    code, out, err = run_cli(
+        ["solve", str(small), "--method", "milp", "--out", str(tmp_path / "s")]
+    )
     assert code == 0, err
     assert "milp three-v2: objective 3, bound 3, gap 0.00 %, optimal" in out
     assert "milp unreachable: objective 3, bound 3" in out
     assert [s.objective for s in load_solutions(tmp_path / "s")] == [3.0, 3.0]
-    code, out, err = _run(["solve", str(big), "--method", "milp", "--out", str(tmp_path / "b")])
+    code, out, err = run_cli(["solve", str(big), "--method", "milp", "--out", str(tmp_path / "b")])
     assert code == 2
     assert err.startswith("dldrl: error: milp: instance")
     assert "N = 40" in err
     assert "Traceback" not in err
     assert not (tmp_path / "b").exists()
     argv = ["solve", str(big), "--method", "milp", "--milp-max-tasks", "40", "--time-limit", "0.2"]
-    code, out, err = _run([*argv, "--out", str(tmp_path / "b")])
+    code, out, err = run_cli([*argv, "--out", str(tmp_path / "b")])
     assert code == 0, err
     assert "bound" in out

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,7 +39,7 @@ CLASSICAL = ("milp", "ortools", "pyvrp", "kmeans-vnd")
 #: Short limits for the tiny cases (HiGHS proves them optimal far sooner).
 LIMITS = {"milp": 20.0, "ortools": None, "pyvrp": 0.2, "kmeans-vnd": None}
 
-CHAO_FILE = "/work/shared/chao/set4/p4.2.a.txt"
+CHAO_FILE = Path(__file__).resolve().parents[2] / "benchmarks" / "data" / "chao_set4" / "p4.2.a.txt"
 CHAO_BEST_KNOWN = 206.0
 
 

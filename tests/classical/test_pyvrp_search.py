@@ -7,11 +7,11 @@ The real PyVRP runs every time; the hand-worked instance is the three-task one o
 
 from __future__ import annotations
 
-import contextlib
-import io
+import time
 
 import numpy as np
 import pytest
+from testkit import run_cli
 
 from classical.common import DIST_SCALE, make_solution, scaled_distances
 from classical.pyvrp_solver import (
@@ -27,7 +27,6 @@ from models.problem.checker import check_all, check_solution
 from models.problem.generate import generate_instances
 from models.problem.instance import Instance
 from models.problem.io import load_instances, load_solutions, save_instances
-from pipeline.cli.main import main
 
 
 def _three_tasks() -> Instance:
@@ -106,17 +105,14 @@ def test_refine_never_loses_a_task_and_passes_the_checker(seed):
 
 def test_cold_solve_counts_its_whole_time():
     (inst,) = generate_instances(50, 2, 1, 5)
+    t0 = time.perf_counter()
     sol = solve_pyvrp(inst, time_limit=0.1)
+    elapsed = time.perf_counter() - t0
     assert check_solution(inst, sol).feasible
-    # The limit is wall time with the set-up included; an iteration may overrun it.
-    assert 0.1 <= sol.time_s < 1.0
-
-
-def _run(argv: list[str]) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
+    # The limit is wall time with the set-up included: the search runs until it is
+    # spent, and the time reported is that of the call, never more (no speed bound:
+    # an iteration may overrun the limit on a slow machine).
+    assert 0.1 <= sol.time_s <= elapsed
 
 
 @pytest.mark.parametrize(
@@ -132,8 +128,8 @@ def test_cli_search_after_a_method_then_check(tmp_path, extra, suffix):
     inst_file, plain, searched = tmp_path / "i.json", tmp_path / "a.json", tmp_path / "b.json"
     save_instances(inst_file, insts)
     base = ["solve", str(inst_file), "--method", "kmeans-vnd", "--seed", "2"]
-    assert _run([*base, "--out", str(plain)])[0] == 0
-    code, stdout, err = _run([*base, *extra, "--out", str(searched)])
+    assert run_cli([*base, "--out", str(plain)])[0] == 0
+    code, stdout, err = run_cli([*base, *extra, "--out", str(searched)])
     assert code == 0, err
     assert "solved 3 instances" in stdout
     after = load_solutions(searched)
@@ -141,7 +137,7 @@ def test_cli_search_after_a_method_then_check(tmp_path, extra, suffix):
     assert {s.method for s in after} == {"kmeans-vnd" + suffix}
     before = load_solutions(plain)
     assert all(a.objective >= b.objective for a, b in zip(after, before, strict=True))
-    code, _, err = _run(["check", str(inst_file), str(searched)])
+    code, _, err = run_cli(["check", str(inst_file), str(searched)])
     assert code == 0, err
 
 
@@ -158,7 +154,7 @@ def test_cli_bad_search_options_are_clean_errors(tmp_path, extra, message):
     inst_file = tmp_path / "i.json"
     save_instances(inst_file, generate_instances(5, 2, 1, 0))
     out = tmp_path / "o.json"
-    code, _, err = _run(
+    code, _, err = run_cli(
         ["solve", str(inst_file), "--method", "kmeans-vnd", *extra, "--out", str(out)]
     )
     assert code == 2

@@ -112,9 +112,34 @@ def test_lower_only_numbers_its_lower_epochs_after_the_pretraining():
     assert [s.index for s in steps] == list(range(len(steps)))
 
 
+#: Every field of every step for E_p = 1, E = 4, E_t = 2, E_c = 2, written out by hand:
+#: (kind, phase, epoch, lower_epoch, slice_index, n_slices); ``index`` is the position.
+SMALL = ITSConfig(pretrain_epochs=1, epochs=4, intensive_epochs=2, continuous_epochs=2)
+SMALL_STEPS = [
+    ("pretrain_lower", "pretrain", 0, 0, 0, 1),
+    ("refresh_baseline", "pretrain", 0, -1, 0, 1),
+    ("train_upper", "intensive", 1, -1, 0, 1),  # 1 % E_c != 0: no lower phase
+    ("train_upper", "intensive", 2, -1, 0, 1),
+    ("generate_lower_data", "intensive", 2, -1, 0, 1),
+    ("train_lower", "intensive", 2, 1, 0, 2),
+    ("train_lower", "intensive", 2, 2, 1, 2),
+    ("refresh_baseline", "intensive", 2, -1, 0, 1),
+    ("train_upper", "alternate", 3, -1, 0, 1),
+    ("generate_lower_data", "alternate", 3, -1, 0, 1),
+    ("train_lower", "alternate", 3, 3, 0, 1),
+    ("refresh_baseline", "alternate", 3, -1, 0, 1),
+    ("train_upper", "alternate", 4, -1, 0, 1),
+    ("generate_lower_data", "alternate", 4, -1, 0, 1),
+    ("train_lower", "alternate", 4, 4, 0, 1),
+    ("refresh_baseline", "alternate", 4, -1, 0, 1),
+]
+
+
 def test_schedule_is_a_pure_function():
-    cfg = paper_its_config(4, epochs=20)
-    assert list(its_schedule(cfg)) == list(its_schedule(cfg))
+    expected = [Step(i, *fields) for i, fields in enumerate(SMALL_STEPS)]  # type: ignore[arg-type]
+    assert list(its_schedule(SMALL)) == expected
+    list(its_schedule(paper_its_config(6, epochs=20)))  # another schedule in between
+    assert list(its_schedule(SMALL)) == expected  # no state carried from call to call
 
 
 def test_bad_its_config():

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from testkit import run_ok as run_ok  # the command tests import it from here
 
 from models.problem.io import load_instances, save_instances
 from pipeline.cli.main import main
@@ -41,13 +42,6 @@ threads = 1
 
 # Compared between runs; wall-clock metrics naturally differ.
 METRICS = ("lower/loss", "lower/objective", "lower/grad_norm", "lower/val_greedy_objective")
-
-
-def run_ok(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
-    code = main(argv)
-    out, err = capsys.readouterr()
-    assert code == 0, err
-    return out
 
 
 def assert_input_error(argv: list[str], capsys: pytest.CaptureFixture[str], *needles: str) -> str:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from testkit import TINY_MODEL
 
 from models.configs import from_dict, to_dict
 from models.lower.attention_model import AttentionModel
@@ -19,16 +20,14 @@ from pipeline.cli.main import main
 from pipeline.config import ITSRunConfig
 from storage.checkpoints import save_checkpoint
 
-TINY = {"embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32}
-
 
 def _checkpoint(path: Path, kind: str) -> Path:
     cfg = from_dict(
         ITSRunConfig,
         {
             "problem": {"n_tasks": 8, "n_uavs": 2},
-            "upper_model": {"n_uavs": 2, **TINY},
-            "lower_model": TINY,
+            "upper_model": {"n_uavs": 2, **TINY_MODEL},
+            "lower_model": TINY_MODEL,
         },
     )
     upper_cfg = {**to_dict(cfg.upper_model), "kind": kind}

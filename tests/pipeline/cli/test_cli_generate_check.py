@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from testkit import run_ok
 
 from models.problem.checker import evaluate_routes, route_length
 from models.problem.generate import generate_instances
@@ -35,11 +36,6 @@ def greedy(inst: Instance) -> Solution:
         routes.append(route)
     objective, lengths = evaluate_routes(inst, routes)
     return Solution(inst.name, "greedy", tuple(map(tuple, routes)), objective, lengths, 0.0)
-
-
-def run_ok(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
-    assert main(argv) == 0, capsys.readouterr().err
-    return capsys.readouterr().out
 
 
 def assert_input_error(argv: list[str], capsys: pytest.CaptureFixture[str], *needles: str) -> str:
@@ -163,9 +159,8 @@ def test_check_count_mismatch_is_exit_2(
 
 
 def test_console_script_end_to_end(tmp_path: Path) -> None:
-    script = Path(sys.executable).parent / "dldrl"
-    if not script.exists():
-        pytest.skip(f"console script {script} not installed")
+    script = Path(sys.executable).parent / "dldrl"  # the project installs it beside python
+    assert script.is_file(), f"console script {script} not installed"
     inst = tmp_path / "i.json"
     gen = subprocess.run(
         [str(script), "generate", "--tasks", "5", "--uavs", "2", "--count", "3", "--seed", "1",

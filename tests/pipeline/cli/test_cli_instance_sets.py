@@ -8,17 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from testkit import run_ok
 
 from models.problem.generate import clustered_coords, uniform_coords
 from models.problem.io import load_instances
 from models.problem.normalise import normalise
 from pipeline.cli.main import main
 from storage.instance_store import InstanceSetMeta, InstanceSetReader
-
-
-def run_ok(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
-    assert main(argv) == 0, capsys.readouterr().err
-    return capsys.readouterr().out
 
 
 def refused(argv: list[str], capsys: pytest.CaptureFixture[str], *needles: str) -> str:

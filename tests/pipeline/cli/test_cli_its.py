@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 from pathlib import Path
 
 import pytest
+from testkit import run_cli
 
 from models.configs import load_config
 from models.problem.checker import check_all
 from models.problem.io import load_instances, load_solutions
 from models.training.its_schedule import its_schedule
-from pipeline.cli.main import main
 from pipeline.config import ITSRunConfig
 
 MICRO = """\
@@ -52,23 +50,16 @@ continuous_epochs = 2
 """
 
 
-def _run(argv: list[str]) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
-
-
 @pytest.fixture(scope="module")
 def its_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("its")
     cfg = root / "micro.toml"
     cfg.write_text(MICRO, encoding="utf-8")
     ckpt = root / "its.pt"
-    code, out, err = _run(["its", "--config", str(cfg), "--out", str(ckpt), "--max-steps", "4"])
+    code, out, err = run_cli(["its", "--config", str(cfg), "--out", str(ckpt), "--max-steps", "4"])
     assert code == 0, err
     assert "step 4/" in out
-    code, out, err = _run(["its", "--out", str(ckpt), "--resume", "--quiet"])
+    code, out, err = run_cli(["its", "--out", str(ckpt), "--resume", "--quiet"])
     assert code == 0, err
     n = len(list(its_schedule(load_config(cfg, ITSRunConfig).its)))
     assert f"step {n}/{n}" in out
@@ -82,7 +73,7 @@ def test_solve_with_dldrl_checkpoint_is_checked_feasible(its_run, decode):
     root, ckpt = its_run
     inst = root / "u2.json"
     assert (
-        _run(
+        run_cli(
             [
                 "generate",
                 "--tasks",
@@ -100,7 +91,7 @@ def test_solve_with_dldrl_checkpoint_is_checked_feasible(its_run, decode):
         == 0
     )
     out = root / f"sol-{decode}.json"
-    code, _stdout, err = _run(
+    code, _stdout, err = run_cli(
         [
             "solve",
             str(inst),
@@ -120,14 +111,14 @@ def test_solve_with_dldrl_checkpoint_is_checked_feasible(its_run, decode):
     sols = load_solutions(out)
     assert all(r.feasible for r in check_all(load_instances(inst), sols))
     assert all(len(s.routes) == 2 for s in sols)
-    assert _run(["check", str(inst), str(out)])[0] == 0
+    assert run_cli(["check", str(inst), str(out)])[0] == 0
 
 
 def test_dldrl_errors_are_clean(its_run, tmp_path):
     _root, ckpt = its_run
     inst = tmp_path / "u3.json"
     assert (
-        _run(
+        run_cli(
             [
                 "generate",
                 "--tasks",
@@ -144,7 +135,7 @@ def test_dldrl_errors_are_clean(its_run, tmp_path):
         )[0]
         == 0
     )
-    code, _, err = _run(
+    code, _, err = run_cli(
         [
             "solve",
             str(inst),
@@ -159,9 +150,9 @@ def test_dldrl_errors_are_clean(its_run, tmp_path):
     assert code == 2
     assert "V=3" in err
     assert "Traceback" not in err
-    code, _, err = _run(["solve", str(inst), "--method", "dl-drl", "--out", str(tmp_path / "s")])
+    code, _, err = run_cli(["solve", str(inst), "--method", "dl-drl", "--out", str(tmp_path / "s")])
     assert code == 2
     assert "--model" in err
-    code, _, err = _run(["its", "--out", str(tmp_path / "none.pt")])
+    code, _, err = run_cli(["its", "--out", str(tmp_path / "none.pt")])
     assert code == 2
     assert "--config" in err

@@ -3,28 +3,19 @@ in the user's units, indices and ids, and is the km-instance's solution scaled."
 
 from __future__ import annotations
 
-import contextlib
-import io
 from pathlib import Path
 
 import numpy as np
 import pytest
+from testkit import run_cli
 
 from models.problem.checker import check_solution
 from models.problem.instance import Instance
 from models.problem.io import load_instances, load_solutions, save_instances
-from pipeline.cli.main import main
 
 RNG = np.random.default_rng(11)
 TASKS_M = RNG.uniform(0.0, 10_000.0, size=(40, 2))  # tasks over 10 km, depot at (0, 0)
 IDS = tuple(f"site-{k:03d}" for k in RNG.permutation(1000)[:40])
-
-
-def _run(argv: list[str]) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
@@ -41,9 +32,11 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 def test_metres_instance_is_solved_in_metres_and_user_ids(files, method):
     out_m, out_km = files["root"] / f"{method}-m.json", files["root"] / f"{method}-km.json"
     for inst, out in ((files["m"], out_m), (files["km"], out_km)):
-        code, _, err = _run(["solve", str(inst), "--method", method, "--polish", "--out", str(out)])
+        code, _, err = run_cli(
+            ["solve", str(inst), "--method", method, "--polish", "--out", str(out)]
+        )
         assert code == 0, err
-        assert _run(["check", str(inst), str(out)])[0] == 0
+        assert run_cli(["check", str(inst), str(out)])[0] == 0
     (inst,) = load_instances(files["m"])
     (sol,), (sol_km,) = load_solutions(out_m), load_solutions(out_km)
     assert check_solution(inst, sol).feasible

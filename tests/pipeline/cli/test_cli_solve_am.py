@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -15,8 +16,6 @@ from models.lower.attention_model import AttentionModel, LowerModelConfig
 from models.problem.checker import check_all
 from models.problem.io import load_instances, load_solutions
 from storage.checkpoints import load_checkpoint, save_checkpoint
-
-REPO = Path(__file__).resolve().parents[3]
 
 
 def solve(trained: Trained, out: Path, capsys: pytest.CaptureFixture[str], *extra: str) -> str:
@@ -73,9 +72,10 @@ def test_sampling_is_reproducible_for_a_seed(
 
 
 def test_console_script_solves(trained: Trained, tmp_path: Path) -> None:
-    script = REPO / ".venv" / "bin" / "dldrl"
-    if not script.exists():
-        pytest.skip("the dldrl console script is not installed")
+    # The running interpreter's scripts folder, wherever its environment lives: the
+    # project installs `dldrl` there (pyproject's [project.scripts]), so it must exist.
+    script = Path(sys.executable).parent / "dldrl"
+    assert script.is_file(), f"{script}: the dldrl console script is not installed"
     out = tmp_path / "sol.jsonl"
     proc = subprocess.run(
         [str(script), "solve", str(trained.instances), "--method", "am", "--model",

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 import pytest
+from testkit import MICRO_TOML
 
 from models.problem.checker import check_all
 from models.problem.io import load_instances, load_solutions
@@ -15,7 +16,7 @@ from pipeline.cli import demo
 
 pytestmark = pytest.mark.distributed
 
-MICRO = (Path(__file__).resolve().parents[2] / "data" / "its_micro.toml").read_text()
+MICRO = MICRO_TOML.read_text()
 
 
 def test_make_run_defaults_are_the_repository_paths() -> None:
@@ -46,9 +47,19 @@ def test_demo_trains_registers_solves_and_tabulates(
     ]
     assert min(float(row.split("|")[3].strip("% ")) for row in table) == 0.0  # best row
     instances = load_instances(out / "u2-n8-test.json")
-    for sols in out.glob("solutions-*.json"):
+    assert len(instances) == 4
+    # One solutions file per table row, named by the method's first word and the row.
+    solutions = sorted(out.glob("solutions-*.json"))
+    assert [p.name for p in solutions] == [
+        "solutions-dl-drl-0.json",
+        "solutions-dl-drl-1.json",
+        "solutions-k-means+vnd-2.json",
+        "solutions-or-tools-3.json",
+    ]
+    for sols in solutions:
         checked = check_all(instances, load_solutions(sols))
-        assert all(c.feasible for c in checked)
+        assert len(checked) == len(instances)
+        assert all(c.feasible for c in checked), sols.name
 
     # A second run finds the finished run and does not train again.
     progress = (out / "store" / "runs" / "demo" / "progress.json").read_bytes()

@@ -1,28 +1,19 @@
-"""Helpers of the evaluation tests: the command line in-process, its CSV files, a
-bad grid's one-line error, and tiny untrained DL-DRL checkpoints."""
+"""Helpers of the evaluation tests: their CSV files, a bad grid's one-line error, and
+tiny untrained DL-DRL checkpoints (the command line in-process is ``testkit.run_cli``)."""
 
 from __future__ import annotations
 
-import contextlib
 import csv
-import io
 from pathlib import Path
 
 import torch
+from testkit import TINY_MODEL, run_cli
 
 from models.configs import from_dict, to_dict
 from models.lower.attention_model import AttentionModel
 from models.upper.allocation_model import AllocationPolicy
-from pipeline.cli.main import main
 from pipeline.config import ITSRunConfig
 from storage.checkpoints import save_checkpoint
-
-
-def run_cli(argv: list[str]) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
@@ -36,9 +27,8 @@ def dldrl_checkpoint(path: Path, variant: str) -> Path:
         ITSRunConfig,
         {
             "problem": {"n_tasks": 6, "n_uavs": 2},
-            "upper_model": {"n_uavs": 2, "embed_dim": 16, "n_heads": 2, "n_layers": 1,
-                            "ff_hidden": 32},
-            "lower_model": {"embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
+            "upper_model": {"n_uavs": 2, **TINY_MODEL},
+            "lower_model": {**TINY_MODEL},
             "its": {"variant": variant},
         },
     )  # fmt: skip

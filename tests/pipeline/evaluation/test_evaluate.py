@@ -12,8 +12,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from evaluation_cli import bad_grid, read_csv, run_cli
+from evaluation_cli import bad_grid, read_csv
 from mlflow import MlflowClient
+from testkit import run_cli
 
 from models.problem.checker import check_all
 from models.problem.generate import generate_instances

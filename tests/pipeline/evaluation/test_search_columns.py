@@ -6,7 +6,8 @@ the plain decode it starts from, and bad keys are one-line errors naming the ent
 from __future__ import annotations
 
 import pytest
-from evaluation_cli import bad_grid, read_csv, run_cli
+from evaluation_cli import bad_grid, read_csv
+from testkit import run_cli
 
 from models.adapter import LowerDecode
 from models.problem.checker import check_all

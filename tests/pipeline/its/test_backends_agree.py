@@ -12,6 +12,7 @@ from __future__ import annotations
 import pytest
 import ray
 import torch
+from testkit import TINY_MODEL
 
 from models.configs import from_dict
 from models.training.its_schedule import its_schedule
@@ -27,8 +28,8 @@ pytestmark = pytest.mark.distributed
 
 MICRO = {
     "problem": {"n_tasks": 8, "n_uavs": 2},
-    "upper_model": {"n_uavs": 2, "embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
-    "lower_model": {"embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
+    "upper_model": {"n_uavs": 2, **TINY_MODEL},
+    "lower_model": {**TINY_MODEL},
     "upper": {"epoch_size": 48, "batch_size": 16, "val_size": 16, "baseline": {"eval_size": 32}},
     "lower": {"epoch_size": 40, "batch_size": 16, "val_size": 16, "baseline": {"eval_size": 32}},
     # Pretraining, two intensive datasets (sliced in 2) and two alternate epochs.

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from testkit import TINY_MODEL
 
 from models.configs import ConfigError, from_dict
 from models.problem.generate import clustered_coords
@@ -32,8 +33,8 @@ D = np.linspace(1.5, 2.5, M)
 MICRO = {
     "threads": 1,
     "problem": {"n_tasks": N, "n_uavs": 2},
-    "upper_model": {"n_uavs": 2, "embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
-    "lower_model": {"embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
+    "upper_model": {"n_uavs": 2, **TINY_MODEL},
+    "lower_model": {**TINY_MODEL},
     "upper": {"epoch_size": 64, "batch_size": 32, "val_size": 16, "baseline": {"eval_size": 32}},
     "lower": {"epoch_size": 64, "batch_size": 32, "val_size": 16, "baseline": {"eval_size": 32}},
     # U1 G1 L1 R1 U2 G2 L2 R2: no pretraining, one intensive and one alternate epoch.

@@ -17,6 +17,7 @@ import pytest
 import ray
 import torch
 from ray.cluster_utils import Cluster
+from testkit import TINY_MODEL
 
 from models import allocator
 from models.configs import from_dict, to_dict
@@ -34,8 +35,8 @@ pytestmark = pytest.mark.distributed
 
 MICRO = {
     "problem": {"n_tasks": 8, "n_uavs": 2},
-    "upper_model": {"n_uavs": 2, "embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
-    "lower_model": {"embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
+    "upper_model": {"n_uavs": 2, **TINY_MODEL},
+    "lower_model": {**TINY_MODEL},
     "upper": {"epoch_size": 64, "batch_size": 32, "val_size": 16, "baseline": {"eval_size": 32}},
     "lower": {"epoch_size": 64, "batch_size": 32, "val_size": 16, "baseline": {"eval_size": 32}},
     "its": {"pretrain_epochs": 1, "epochs": 3, "intensive_epochs": 2, "continuous_epochs": 2},

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from testkit import TINY_MODEL
 
 from models.configs import ConfigError, from_dict, load_config
 from models.dldrl import solve_dldrl
@@ -27,8 +28,8 @@ ROOT = Path(__file__).resolve().parents[3]
 
 MICRO = {
     "problem": {"n_tasks": 8, "n_uavs": 2},
-    "upper_model": {"n_uavs": 2, "embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
-    "lower_model": {"embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
+    "upper_model": {"n_uavs": 2, **TINY_MODEL},
+    "lower_model": {**TINY_MODEL},
     # lr 3e-3 makes the lower baseline get replaced at step 5 (L2.0), after which
     # its evaluation set is built from the upper policy's allocations.
     "upper": {

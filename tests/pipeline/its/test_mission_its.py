@@ -12,6 +12,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 import torch
+from testkit import TINY_MODEL
 
 from models.configs import from_dict
 from models.problem.checker import check_all
@@ -24,12 +25,11 @@ from pipeline.solvers import SolveOptions, solve
 from storage.checkpoints import load_checkpoint
 
 REPO = Path(__file__).resolve().parents[3]
-TINY = {"embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32}
 MICRO = {
     "threads": 1,
     "problem": {"n_tasks": 8, "n_uavs": 3, "mission": {"fleet": [2, 3], "ranges": [0.8, 2.0]}},
-    "upper_model": {"kind": "fleet", "n_uavs": 3, **TINY},
-    "lower_model": {"mission": True, **TINY},
+    "upper_model": {"kind": "fleet", "n_uavs": 3, **TINY_MODEL},
+    "lower_model": {"mission": True, **TINY_MODEL},
     "upper": {"epoch_size": 64, "batch_size": 32, "val_size": 16, "baseline": {"eval_size": 32}},
     "lower": {"epoch_size": 64, "batch_size": 32, "val_size": 16,
               "baseline": {"kind": "shared", "samples": 4}},
@@ -60,8 +60,11 @@ def test_a_local_mission_run_trains_resumes_exactly_and_solves_any_fleet(tmp_pat
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        ({"upper_model": {"n_uavs": 3, **TINY}}, "upper_model.kind = 'fleet' trains on missions"),
-        ({"lower_model": TINY}, "needs lower_model.mission = true"),
+        (
+            {"upper_model": {"n_uavs": 3, **TINY_MODEL}},
+            "upper_model.kind = 'fleet' trains on missions",
+        ),
+        ({"lower_model": TINY_MODEL}, "needs lower_model.mission = true"),
         ({"problem": {"n_tasks": 8, "n_uavs": 4, "mission": {"fleet": [2, 3]}}}, "largest fleet"),
     ],
 )

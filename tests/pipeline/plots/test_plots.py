@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 import itertools
 import re
 from pathlib import Path
@@ -11,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mlflow import MlflowClient
+from testkit import run_cli
 
 from classical.common import make_solution
 from models.problem.instance import Instance
 from models.problem.io import save_instances, save_solutions
 from models.training.its_schedule import ITSConfig, Step, its_schedule
 from pipeline.cli.curves import metric_histories
-from pipeline.cli.main import main
 from pipeline.plots.curves import curves_figure, phase_spans
 from pipeline.plots.routes import plot_routes, route_figure
 from pipeline.tracking.mlflow_run import MLflowCallbacks
@@ -36,13 +34,6 @@ INSTANCE = Instance(
     name="tiny",
 )
 ROUTES = [[1, 0], [], [2, 3]]
-
-
-def _run(argv: list[str]) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
 def _one_error_line(err: str) -> str:
@@ -97,7 +88,7 @@ def files(tmp_path: Path) -> dict[str, Path]:
 
 def test_plot_command_writes_a_png(files, tmp_path):
     out = tmp_path / "figs" / "routes.png"
-    code, stdout, err = _run(["plot", str(files["inst"]), str(files["sol"]), "--out", str(out)])
+    code, stdout, err = run_cli(["plot", str(files["inst"]), str(files["sol"]), "--out", str(out)])
     assert code == 0, err
     assert out.read_bytes().startswith(PNG_MAGIC)
     assert out.stat().st_size > 5000
@@ -118,14 +109,14 @@ def test_plot_command_writes_a_png(files, tmp_path):
 def test_plot_bad_inputs_exit_2_with_one_line(files, tmp_path, inst, sol, extra, message):
     sol_path = files.get(sol, tmp_path / f"{sol}.json")
     out = tmp_path / "r.png"
-    code, _, err = _run(["plot", str(files[inst]), str(sol_path), *extra, "--out", str(out)])
+    code, _, err = run_cli(["plot", str(files[inst]), str(sol_path), *extra, "--out", str(out)])
     assert code == 2
     assert re.search(message, _one_error_line(err)), err
     assert not out.exists()
 
 
 def test_plot_unknown_image_format_is_exit_2(files, tmp_path):
-    code, _, err = _run(
+    code, _, err = run_cli(
         ["plot", str(files["inst"]), str(files["sol"]), "--out", str(tmp_path / "r.xyz")]
     )
     assert code == 2
@@ -213,7 +204,7 @@ def test_curves_command_by_id_and_by_name(store, tmp_path):
     uri, run_id, _ = store
     for run in (run_id, "tiny"):
         out = tmp_path / f"{run}.png"
-        code, stdout, err = _run(["curves", run, "--tracking-uri", uri, "--out", str(out)])
+        code, stdout, err = run_cli(["curves", run, "--tracking-uri", uri, "--out", str(out)])
         assert code == 0, err
         assert out.read_bytes().startswith(PNG_MAGIC)
         assert out.stat().st_size > 5000
@@ -237,7 +228,7 @@ def test_curves_bad_runs_exit_2_with_one_line(store, tmp_path, run, extra, messa
         run = client.search_runs([exp.experiment_id], "attributes.run_name = 'twin'")[0]
         run = run.info.run_id
     out = tmp_path / "c.png"
-    code, _, err = _run(["curves", run, "--tracking-uri", uri, *extra, "--out", str(out)])
+    code, _, err = run_cli(["curves", run, "--tracking-uri", uri, *extra, "--out", str(out)])
     assert code == 2
     assert message in _one_error_line(err)
     assert not out.exists()
@@ -246,10 +237,10 @@ def test_curves_bad_runs_exit_2_with_one_line(store, tmp_path, run, extra, messa
 def test_curves_missing_or_relative_store_is_exit_2(tmp_path):
     out = str(tmp_path / "c.png")
     missing = f"sqlite:///{tmp_path / 'none.db'}"
-    code, _, err = _run(["curves", "x", "--tracking-uri", missing, "--out", out])
+    code, _, err = run_cli(["curves", "x", "--tracking-uri", missing, "--out", out])
     assert code == 2
     assert "no MLflow store at" in _one_error_line(err)
     assert not (tmp_path / "none.db").exists()  # not created as a side effect
-    code, _, err = _run(["curves", "x", "--tracking-uri", "sqlite:///rel.db", "--out", out])
+    code, _, err = run_cli(["curves", "x", "--tracking-uri", "sqlite:///rel.db", "--out", out])
     assert code == 2
     assert "absolute sqlite URI" in _one_error_line(err)

@@ -4,18 +4,19 @@ the upper policy the export then takes (the rollout baseline's)."""
 
 from __future__ import annotations
 
-from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
+from testkit import MICRO_TOML
 
 from models.configs import load_config, to_dict
+from models.training.baselines import RolloutBaseline, WarmupBaseline
 from models.training.layers import UpperLayer, build_models
 from pipeline.cli.ship import metadata
 from pipeline.config import ITSRunConfig
 from pipeline.tracking.run_tracker import lower_improved
 
-MICRO = Path(__file__).resolve().parents[2] / "data" / "its_micro.toml"
 KEY = "baseline/upper_eval_objective"
 
 
@@ -62,27 +63,43 @@ def test_a_refresh_without_a_rollout_baseline_never_registers() -> None:
     assert lower_improved([_accepted(10.0)], {}) is False
 
 
-def test_the_baseline_upper_is_the_accepted_policy_not_the_trained_one() -> None:
-    cfg = load_config(MICRO, ITSRunConfig)
+def _rollout(layer: UpperLayer) -> RolloutBaseline[Any]:
+    bl = layer.trainer.baseline
+    rollout = bl.rollout if isinstance(bl, WarmupBaseline) else bl
+    assert isinstance(rollout, RolloutBaseline)
+    return rollout
+
+
+@pytest.mark.parametrize("accepted", [True, False])
+def test_the_baseline_upper_is_the_accepted_policy_not_the_trained_one(accepted: bool) -> None:
+    cfg = load_config(MICRO_TOML, ITSRunConfig)
     upper, lower = build_models(cfg)
     layer = UpperLayer(cfg, upper, lower)
     before = {k: v.clone() for k, v in layer.baseline_upper().state_dict().items()}
     for k, v in upper.state_dict().items():
         assert torch.equal(before[k], v)  # the baseline starts as a copy
+    # The epoch's challenge decides by the baseline's costs on its evaluation set:
+    # shifted far up (a baseline any policy beats) or down (one none beats), the
+    # outcome is fixed whatever the epoch's training did.
+    rollout = _rollout(layer)
+    rollout.values = rollout.values + (1e3 if accepted else -1e3)
     metrics = layer.train_epoch(0)
+    assert metrics["upper/baseline_updated"] == (1.0 if accepted else 0.0)
     trained = upper.state_dict()
+    assert any(not torch.equal(before[k], trained[k]) for k in trained)  # it did train
     held = layer.baseline_upper().state_dict()
-    if metrics["upper/baseline_updated"] >= 1.0:
+    if accepted:
         assert all(torch.equal(held[k], trained[k]) for k in trained)
-        assert KEY in metrics  # the accepted policy's value on the new evaluation set
+        # the accepted policy's value on the new evaluation set, freshly computed
+        assert metrics[KEY] == -float(rollout.values.mean())
+        assert abs(metrics[KEY]) < 1e3
     else:
         assert all(torch.equal(held[k], before[k]) for k in before)
-        assert any(not torch.equal(held[k], trained[k]) for k in trained)
         assert KEY not in metrics
 
 
 def _progress(history: list[dict[str, object]]) -> dict[str, object]:
-    cfg = load_config(MICRO, ITSRunConfig)
+    cfg = load_config(MICRO_TOML, ITSRunConfig)
     return {"config": to_dict(cfg), "history": history, "wall_s": 12.0, "run_id": "r"}
 
 

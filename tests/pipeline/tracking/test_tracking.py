@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 from mlflow import MlflowClient
+from testkit import TINY_MODEL
 
 from models.configs import flatten, from_dict
 from models.errors import InputError
@@ -14,8 +15,8 @@ from pipeline.tracking.mlflow_run import MLflowCallbacks, check_tracking_uri
 
 MICRO = {
     "problem": {"n_tasks": 6, "n_uavs": 2},
-    "upper_model": {"n_uavs": 2, "embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
-    "lower_model": {"embed_dim": 16, "n_heads": 2, "n_layers": 1, "ff_hidden": 32},
+    "upper_model": {"n_uavs": 2, **TINY_MODEL},
+    "lower_model": {**TINY_MODEL},
     "upper": {"epoch_size": 32, "batch_size": 16, "val_size": 16, "baseline": {"eval_size": 16}},
     "lower": {"epoch_size": 32, "batch_size": 16, "val_size": 16, "baseline": {"eval_size": 16}},
     "its": {"pretrain_epochs": 1, "epochs": 2, "intensive_epochs": 0, "continuous_epochs": 1},
