@@ -100,9 +100,37 @@ def timed(run: Callable[[], list[Solution]]) -> tuple[list[Solution], float]:
     return solutions, time.perf_counter() - t0
 
 
+def report(path: str, sets: list[Instance]) -> None:
+    """The recall table of model ``path`` on ``sets``, both normalisations."""
+    model, train_d = load_lower_router(path)
+    old, old_s = timed(lambda: solve_single_uav(model, sets, "greedy"))
+    new, new_s = timed(lambda: solve_single_uav(model, sets, "greedy", train_distance=train_d))
+    cli = solve(sets, SolveOptions(method="am", model=path))
+    if [s.routes for s in cli] != [s.routes for s in new]:
+        raise RuntimeError("--method am's routes differ from solve_single_uav's at the training D")
+    fits = sum(normalise_to_range(s, train_d)[1] == train_d / s.max_distance for s in sets)
+    rows = [
+        ("extent (normalise)", old, old_s, [normalise(s)[0].max_distance for s in sets]),
+        ("range (--method am)", new, new_s, [normalise_to_range(s, train_d)[0].max_distance
+                                             for s in sets]),
+    ]  # fmt: skip
+    print(f"\nmodel {path}, greedy, training D {train_d:g}; {fits} of {len(sets)} sets fit")
+    print("| normalisation | mean recall | pooled recall | mean D shown | s per set |")
+    print("|---|---:|---:|---:|---:|")
+    for label, solutions, seconds, shown in rows:
+        mean, pooled = recall(sets, solutions)
+        print(
+            f"| {label} | {mean:.4f} | {pooled:.4f} | {np.mean(shown):.2f} | "
+            f"{seconds / len(sets):.4f} |"
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--model", default="checkpoints/dldrl-cont2-u4-n80.pt")
+    parser.add_argument(
+        "--model", nargs="+", default=["checkpoints/dldrl-cont2-u4-n80.pt"],
+        help="one or more models, each measured on the same sets",
+    )  # fmt: skip
     parser.add_argument("--tasks", type=int, default=80)
     parser.add_argument("--uavs", type=int, default=4)
     parser.add_argument("--count", type=int, default=20)
@@ -126,27 +154,8 @@ def main(argv: list[str] | None = None) -> int:
         f"average) from {args.count} U{args.uavs}-N{args.tasks} instances, seed {args.seed}, "
         f"PyVRP {budget}: {time.perf_counter() - t0:.1f} s"
     )
-    model, train_d = load_lower_router(args.model)
-    old, old_s = timed(lambda: solve_single_uav(model, sets, "greedy"))
-    new, new_s = timed(lambda: solve_single_uav(model, sets, "greedy", train_distance=train_d))
-    cli = solve(sets, SolveOptions(method="am", model=args.model))
-    if [s.routes for s in cli] != [s.routes for s in new]:
-        raise RuntimeError("--method am's routes differ from solve_single_uav's at the training D")
-    fits = sum(normalise_to_range(s, train_d)[1] == train_d / s.max_distance for s in sets)
-    rows = [
-        ("extent (normalise)", old, old_s, [normalise(s)[0].max_distance for s in sets]),
-        ("range (--method am)", new, new_s, [normalise_to_range(s, train_d)[0].max_distance
-                                             for s in sets]),
-    ]  # fmt: skip
-    print(f"\nmodel {args.model}, greedy, training D {train_d:g}; {fits} of {len(sets)} sets fit")
-    print("| normalisation | mean recall | pooled recall | mean D shown | s per set |")
-    print("|---|---:|---:|---:|---:|")
-    for label, solutions, seconds, shown in rows:
-        mean, pooled = recall(sets, solutions)
-        print(
-            f"| {label} | {mean:.4f} | {pooled:.4f} | {np.mean(shown):.2f} | "
-            f"{seconds / len(sets):.4f} |"
-        )
+    for path in args.model:
+        report(path, sets)
     return 0
 
 
