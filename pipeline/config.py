@@ -111,6 +111,9 @@ class ImitateConfig:
     lower_optim: OptimConfig = field(default_factory=lambda: ImitationSettings().lower_optim)
     upper_batch_size: int = 64
     lower_batch_size: int = 256
+    #: Add the subsets of the teacher's own allocations of the upper labels, with its
+    #: routes, to the lower labels (no extra solving).
+    lower_teacher_subsets: bool = False
 
     def __post_init__(self) -> None:
         for name in ("instances", "lower_instances", "shard_instances"):
@@ -130,6 +133,7 @@ class ImitateConfig:
             self.lower_optim,
             self.upper_batch_size,
             self.lower_batch_size,
+            self.lower_teacher_subsets,
         )
 
 
@@ -176,4 +180,3 @@ def resumed_config(given: ITSRunConfig, stored: ITSRunConfig, where: str) -> ITS
             "may change on resume, and only upwards"
         )
     return given
-

@@ -38,7 +38,7 @@ import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
 from models.lower.subproblems import Subproblem
-from models.training.imitation import LowerLabels, UpperLabels
+from models.training.imitation import LowerLabels, UpperLabels, teacher_subsets
 from storage.filesystem import StorageError
 from storage.manifest import ShardFormat
 from storage.subset_store import MISSION_SCHEMA, SCHEMA, table_to_subproblems
@@ -50,6 +50,7 @@ __all__ = [
     "InstanceLabelRows",
     "LabelCorruptError",
     "instance_label_table",
+    "read_instance_labels",
     "read_lower_labels",
     "read_upper_labels",
     "subset_label_table",
@@ -276,6 +277,12 @@ SUBSET_LABELS = SubsetLabelShards()
 
 def read_upper_labels(root: str, dataset_id: str) -> UpperLabels:
     """Every instance label of a complete dataset, as the upper layer's labels."""
+    rows = read_instance_labels(root, dataset_id)
+    return UpperLabels(rows.coords, rows.uav)
+
+
+def read_instance_labels(root: str, dataset_id: str) -> InstanceLabelRows:
+    """Every instance label of a complete dataset, its routes included."""
     from storage.datasets import DatasetReader
 
     reader = DatasetReader(root, dataset_id, INSTANCE_LABELS)
@@ -285,12 +292,25 @@ def read_upper_labels(root: str, dataset_id: str) -> UpperLabels:
     ]
     if not parts:
         raise StorageError(f"label dataset {dataset_id!r} holds no shards")
-    return UpperLabels(
-        np.concatenate([p.coords for p in parts]), np.concatenate([p.uav for p in parts])
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(p, name) for p in parts])
+
+    return InstanceLabelRows(
+        instance=cat("instance"),
+        coords=cat("coords"),
+        max_distance=cat("max_distance"),
+        n_uavs=cat("n_uavs"),
+        uav=cat("uav"),
+        routes=tuple(r for p in parts for r in p.routes),
+        objective=cat("objective"),
+        teacher_s=cat("teacher_s"),
     )
 
 
-def read_lower_labels(root: str, dataset_id: str) -> LowerLabels:
+def read_lower_labels(
+    root: str, dataset_id: str, teacher_dataset: str | None = None
+) -> LowerLabels:
     """Every subset label of a complete dataset, as the lower layer's labels."""
     from storage.datasets import DatasetReader
 
@@ -303,4 +323,9 @@ def read_lower_labels(root: str, dataset_id: str) -> LowerLabels:
         routes += r
     if not subs:
         raise StorageError(f"label dataset {dataset_id!r} holds no subsets")
+    if teacher_dataset:  # the subsets of the teacher's own allocations, free labels
+        rows = read_instance_labels(root, teacher_dataset)
+        more = teacher_subsets(rows.coords, rows.max_distance, rows.routes)
+        subs += list(more.subsets)
+        routes += [tuple(r) for r in more.routes]
     return LowerLabels(subs, routes)

@@ -205,10 +205,16 @@ class Learner:
 
     # -- lower work -------------------------------------------------------------------
     def imitate_lower(
-        self, store: str, dataset_id: str, settings: ImitationSettings
+        self,
+        store: str,
+        dataset_id: str,
+        settings: ImitationSettings,
+        teacher_dataset: str | None = None,
     ) -> dict[str, float]:
-        """One imitation epoch on the subset labels of ``dataset_id`` in ``store``."""
-        return self._lower().imitate_epoch(read_lower_labels(store, dataset_id), settings)
+        """One imitation epoch on the subset labels of ``dataset_id`` in ``store`` (and
+        on the subsets of ``teacher_dataset``'s own allocations, when given)."""
+        labels = read_lower_labels(store, dataset_id, teacher_dataset)
+        return self._lower().imitate_epoch(labels, settings)
 
     def pretrain_lower(self, lower_epoch: int) -> dict[str, float]:
         return self._lower().pretrain_epoch(lower_epoch)

@@ -45,7 +45,13 @@ from models.augment import N_SYMMETRIES, symmetry
 from models.lower.attention_model import AttentionModel
 from models.lower.subproblems import Subproblem, SubproblemBatch, pad_subproblems
 from models.precision import autocast, resolve_precision
-from models.training.labels import align_to_reference, fill_unvisited, relabelings, route_slots
+from models.training.labels import (
+    align_to_reference,
+    allocation_from_routes,
+    fill_unvisited,
+    relabelings,
+    route_slots,
+)
 from models.training.reinforce import OptimConfig
 from models.upper.allocation_model import AllocationPolicy
 
@@ -63,6 +69,7 @@ __all__ = [
     "lower_imitation_loss",
     "lower_loss_fn",
     "reversed_routes",
+    "teacher_subsets",
     "upper_imitation_loss",
     "upper_loss_fn",
 ]
@@ -119,6 +126,9 @@ class ImitationSettings:
     lower_optim: OptimConfig = field(default_factory=lambda: OptimConfig(1e-4, 1.0, 1.0))
     upper_batch_size: int = 64
     lower_batch_size: int = 256
+    #: Also train the lower layer on the subsets of the teacher's own allocation, with
+    #: the teacher's routes (:func:`teacher_subsets`: labels that cost no solving).
+    lower_teacher_subsets: bool = False
 
     def __post_init__(self) -> None:
         if self.upper_batch_size < 1 or self.lower_batch_size < 1:
@@ -170,6 +180,43 @@ class LowerLabels:
         ids = batch.task_ids.numpy()
         actions = np.stack([route_slots(ids[k], self.routes[i], steps) for k, i in enumerate(rows)])
         return batch, torch.from_numpy(actions)
+
+
+def teacher_subsets(
+    coords: np.ndarray,
+    max_distance: np.ndarray,
+    routes: Sequence[Sequence[Sequence[int]]],
+    fill: bool = True,
+) -> LowerLabels:
+    """Lower labels that cost no solving: each UAV's subset of the teacher's own
+    allocation, labelled with the teacher's route of that UAV.
+
+    coords: [M, N+1, 2] (depot first); max_distance: [M]; routes[m][v]: the teacher's
+    route of UAV v in instance m. With ``fill`` every unvisited task joins the subset
+    of its nearest visited task's UAV (as the upper layer's labels may place it), so
+    the subset is a whole allocation's; the route is still the teacher's, a feasible
+    one that leaves those tasks out. Without, a subset is the route's tasks alone.
+    """
+    subs: list[Subproblem] = []
+    out: list[tuple[int, ...]] = []
+    for m, inst_routes in enumerate(routes):
+        n = coords.shape[1] - 1
+        uav = allocation_from_routes(n, inst_routes)
+        if fill:
+            uav = fill_unvisited(coords[m, 1:], uav)
+        for v, route in enumerate(inst_routes):
+            ids = np.flatnonzero(uav == v)
+            subs.append(
+                Subproblem(
+                    coords[m, 0],
+                    coords[m, 1:][ids],
+                    np.ones(len(ids), dtype=np.float32),
+                    float(max_distance[m]),
+                    ids,
+                )
+            )
+            out.append(tuple(int(t) for t in route))
+    return LowerLabels(subs, out)
 
 
 # --- the upper layer ------------------------------------------------------------
@@ -323,6 +370,7 @@ class ImitationStats:
             f"{prefix}/imitation_loss": self.loss,
             f"{prefix}/imitation_grad_norm": self.grad_norm,
             f"{prefix}/imitation_lr": self.lr,
+            f"{prefix}/imitation_examples": float(self.examples),
             f"{prefix}/imitation_examples_per_s": self.examples / max(self.seconds, 1e-9),
         }
         m.update({f"{prefix}/imitation_{k}": v for k, v in self.extra})

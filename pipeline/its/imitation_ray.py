@@ -83,4 +83,11 @@ class RayImitationSteps:
     def imitate_lower(self, step: Step) -> Metrics:
         run, _ = self._lower_labels()
         settings = self.config.imitate.settings
-        return dict(self._call("lower", "imitate_lower", run.root, run.dataset_id, settings))
+        teacher = None
+        if settings.lower_teacher_subsets:  # the upper labels' subsets too
+            upper = upper_label_run(self.config, self._label_root())
+            generate(upper, self._write_labels, step, "labels")
+            teacher = upper.dataset_id
+        return dict(
+            self._call("lower", "imitate_lower", run.root, run.dataset_id, settings, teacher)
+        )

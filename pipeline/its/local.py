@@ -235,7 +235,12 @@ class ITSRun:
 
     def imitate_lower(self, step: Step) -> Metrics:
         run = self._lower_labels()
-        labels = read_lower_labels(run.root, run.dataset_id)
+        teacher = None
+        if self.config.imitate.lower_teacher_subsets:  # the upper labels' subsets too
+            upper = upper_label_run(self.config, self.label_root)
+            generate(upper, lambda r: generate_local(r, progress=None), step, "labels")
+            teacher = upper.dataset_id
+        labels = read_lower_labels(run.root, run.dataset_id, teacher)
         return self.lower_layer.imitate_epoch(labels, self.config.imitate.settings)
 
     # -- persistence -------------------------------------------------------------

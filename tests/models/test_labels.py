@@ -79,3 +79,18 @@ def test_route_slots_are_one_based_positions_in_the_subset():
         route_slots([7, 3], [5], 3)
     with pytest.raises(ValueError, match="does not fit"):
         route_slots([7, 3], [7, 3], 1)
+
+
+def test_the_teachers_own_subsets_are_labelled_with_its_routes():
+    from models.training.imitation import teacher_subsets
+
+    coords = np.concatenate([[[0.0, 1.0]], TASKS])[None]  # depot, then the 6 tasks
+    filled = teacher_subsets(coords, np.array([9.0]), [ROUTES])
+    assert [s.task_ids.tolist() for s in filled.subsets] == [[1, 4, 5], [0, 2, 3]]
+    assert [tuple(r) for r in filled.routes] == [(4, 1), (0, 2)]
+    plain = teacher_subsets(coords, np.array([9.0]), [ROUTES], fill=False)
+    assert [s.task_ids.tolist() for s in plain.subsets] == [[1, 4], [0, 2]]
+    np.testing.assert_array_equal(plain.subsets[0].tasks, TASKS[[1, 4]])
+    # Each labelled route fits its subset's slots.
+    batch, actions = filled.batch([0, 1])
+    assert actions.tolist() == [[2, 1], [1, 2]]

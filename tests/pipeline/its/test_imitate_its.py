@@ -122,3 +122,18 @@ def test_what_the_phase_cannot_do_is_refused_up_front(config):
         from_dict(ITSRunConfig, {"its": {"imitate_placement": "last"}}, "c")
     with pytest.raises(ConfigError, match="unknown method"):
         from_dict(ITSRunConfig, {"imitate": {"teacher": {"method": "nope"}}}, "c")
+
+
+def test_the_teachers_own_subsets_join_the_lower_labels(config, tmp_path):
+    im = {"lower_teacher_subsets": True}
+    its = {"imitate_upper_epochs": 1, "imitate_lower_epochs": 1, "epochs": 0}
+    both = from_dict(ITSRunConfig, {"imitate": im, "its": its}, "c", base=config)
+    plain = from_dict(ITSRunConfig, {"its": its}, "c", base=config)
+    rows = {}
+    for name, cfg in (("both", both), ("plain", plain)):
+        run = run_its_local(cfg, tmp_path / f"{name}.pt", progress=False)
+        (lower,) = [r for r in run.history if r["kind"] == "imitate_lower"]
+        rows[name] = lower
+    # 24 instances x 2 UAVs of the policy's subsets, plus 48 x 2 of the teacher's.
+    assert rows["plain"]["lower/imitation_examples"] == 48
+    assert rows["both"]["lower/imitation_examples"] == 48 + 96
