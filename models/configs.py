@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
 from models.errors import InputError
+from models.input_limits import read_input_text
 
 T = TypeVar("T")
 
@@ -117,13 +118,15 @@ def load_config(path: str | Path, cls: type[T]) -> T:
     """Parse a TOML file into ``cls``; errors name the file and the key."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = read_input_text(p)  # within the byte cap (models/input_limits.py), UTF-8
     except FileNotFoundError:
         raise ConfigError(f"config file {str(p)!r} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except (OSError, InputError) as exc:
         raise ConfigError(f"config file {str(p)!r} cannot be read: {exc}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {str(p)!r} is not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib recurses once per level of nested arrays
+        raise ConfigError(f"config file {str(p)!r} nests arrays too deeply to parse") from None
     return from_dict(cls, data, where=p.name)

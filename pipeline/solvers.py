@@ -29,6 +29,7 @@ from models.errors import InputError
 from models.lower.attention_model import AttentionModel
 from models.precision import PRECISIONS
 from models.problem.instance import MISSION_FEATURES, Instance, Solution
+from pipeline.method_limits import check_limits
 
 logger = logging.getLogger(__name__)
 
@@ -345,7 +346,7 @@ def _solve_kmeans_am(instances: list[Instance], options: SolveOptions) -> list[S
     )
 
 
-#: Method name -> solver.
+#: Method name -> solver. What each can take (memory, size caps): pipeline/method_limits.py.
 METHODS: dict[str, Solver] = {
     "am": _solve_am,
     "dl-drl": _solve_dldrl,
@@ -458,10 +459,13 @@ def with_idle_uavs(solution: Solution, uavs: tuple[int, ...], n_uavs: int) -> So
 def solve(instances: list[Instance], options: SolveOptions) -> list[Solution]:
     """Solve ``instances`` with ``options.method``, then polish and refine each solution.
 
-    A learned method solves the fleet its model was trained for (or refuses).
+    An instance too large for the method's memory or size model is refused first
+    (:func:`pipeline.method_limits.check_limits`). A learned method solves the fleet
+    its model was trained for (or refuses).
     A classical one plans at most one UAV per task (:func:`planned_fleet`), with
     a logged note when that leaves UAVs idle; every solution has ``n_uavs`` routes.
     """
+    check_limits(instances, options)  # before any work, a download included
     options = resolved(options)
     check_features(instances, options)
     work = instances

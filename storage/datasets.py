@@ -117,7 +117,7 @@ class DatasetWriter(Generic[T]):
 
     def is_complete(self) -> bool:
         """True once a manifest marks the dataset complete."""
-        m = load_manifest(self.root, self.dataset_id)
+        m = load_manifest(self.root, self.dataset_id, self.fmt.suffix)
         return m is not None and m.complete
 
     def write_shard(
@@ -214,7 +214,7 @@ class DatasetWriter(Generic[T]):
         if not idx:
             return
         fs = self.root.fs
-        m = load_manifest(self.root, self.dataset_id)
+        m = load_manifest(self.root, self.dataset_id, self.fmt.suffix)
         if m is not None and m.complete:
             keep = tuple(s for s in m.shards if s.index not in idx)
             demoted = Manifest(m.info, keep, complete=False, finalized_at=None)
@@ -307,7 +307,7 @@ class DatasetReader(Generic[T]):
                 f"dataset {dataset_id!r} holds {info.kind!r} shards, not {fmt.kind!r}"
             )
         self.info = info
-        self.manifest = load_manifest(self.root, dataset_id)
+        self.manifest = load_manifest(self.root, dataset_id, fmt.suffix)  # files checked
         if self.manifest is not None and self.manifest.complete:
             self.shards: tuple[ShardRecord, ...] = self.manifest.shards
         elif allow_incomplete:

@@ -53,7 +53,8 @@ __all__ = [
 # Read in 1 MiB blocks: large enough to amortise the call cost on object stores.
 _BLOCK = 1 << 20
 # Shard and dataset names: one path component, no leading dot (dots mark temp files).
-_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]*$")
+# Matched with fullmatch: ``$`` alone also matches before a final newline ("run1\n").
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]*")
 
 
 class StorageError(InputError):
@@ -135,7 +136,7 @@ def _fsspec_filesystem(uri: str) -> tuple[pafs.FileSystem, str] | None:
 
 def check_name(name: str, what: str) -> str:
     """Return ``name`` if it is a safe single path component, else raise StorageError."""
-    if not _NAME.match(name):
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
         raise StorageError(
             f"{what} {name!r} must be one path component of letters, digits, '.', '_' "
             "or '-', not starting with '.' or '-'"

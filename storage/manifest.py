@@ -46,6 +46,7 @@ import json
 import logging
 import os
 import posixpath
+import re
 import socket
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
@@ -55,6 +56,7 @@ from typing import Any, ClassVar, Generic, TypeVar
 
 import pyarrow.fs as pafs
 
+from models.input_limits import loads_json
 from storage import filesystem as sfs
 from storage.filesystem import StorageError, StoreRoot, resolve_root
 
@@ -159,6 +161,34 @@ def _as_tuple(types: type | tuple[type, ...]) -> tuple[type, ...]:
     return types if isinstance(types, tuple) else (types,)
 
 
+def _count(d: Mapping[str, Any], key: str, where: str, low: int = 0) -> int:
+    """``d[key]``, an int >= ``low``."""
+    v: int = _field(d, key, int, where)
+    if v < low:
+        raise StorageError(f"{where}: field {key!r} must be >= {low}, got {v}")
+    return v
+
+
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+_SUFFIX = re.compile(r"\.[A-Za-z0-9]+")
+
+
+def _shard_file(d: Mapping[str, Any], index: int, suffix: str | None, where: str) -> str:
+    """``d["file"]``, which must be ``shard_name(index, suffix)`` (any plain extension
+    when ``suffix`` is None): it is joined into paths, so it is never trusted as one."""
+    file: str = _field(d, "file", str, where)
+    stem = shard_name(index, "")
+    ok = (
+        file == shard_name(index, suffix)
+        if suffix is not None
+        else (file.startswith(stem) and _SUFFIX.fullmatch(file[len(stem) :]) is not None)
+    )
+    if not ok:
+        want = shard_name(index, suffix if suffix is not None else ".<ext>")
+        raise StorageError(f"{where}: field 'file' is {file!r}, not shard {index}'s {want!r}")
+    return file
+
+
 @dataclass(frozen=True)
 class ShardRecord:
     """What is known about one written shard.
@@ -205,19 +235,30 @@ class ShardRecord:
         }
 
     @classmethod
-    def from_json(cls, d: Mapping[str, Any], where: str) -> ShardRecord:
+    def from_json(cls, d: Mapping[str, Any], where: str, suffix: str | None = None) -> ShardRecord:
+        """The record of ``d``, every field type-checked; ``file`` must be
+        ``shard_name(index, suffix)`` (see :func:`_shard_file`)."""
         rng = _field(d, "instance_range", (list, type(None)), where)
-        if rng is not None and (len(rng) != 2 or not all(type(x) is int for x in rng)):
-            raise StorageError(f"{where}: instance_range must be [start, stop]")
+        if rng is not None and (
+            len(rng) != 2 or not all(type(x) is int for x in rng) or not 0 <= rng[0] <= rng[1]
+        ):
+            raise StorageError(f"{where}: instance_range must be [start, stop], 0 <= start <= stop")
+        index = _count(d, "index", where)
+        sha256 = _field(d, "sha256", str, where)
+        if not _SHA256.fullmatch(sha256):
+            raise StorageError(f"{where}: field 'sha256' must be 64 lowercase hex digits")
+        version = _field(d, "policy_version", (int, type(None)), where)
+        if version is not None and version < 0:
+            raise StorageError(f"{where}: field 'policy_version' must be >= 0, got {version}")
         return cls(
-            index=_field(d, "index", int, where),
-            file=_field(d, "file", str, where),
-            rows=_field(d, "rows", int, where),
-            sha256=_field(d, "sha256", str, where),
-            size_bytes=_field(d, "size_bytes", int, where),
+            index=index,
+            file=_shard_file(d, index, suffix, where),
+            rows=_count(d, "rows", where),
+            sha256=sha256,
+            size_bytes=_count(d, "size_bytes", where),
             seed=_field(d, "seed", (int, type(None)), where),
             instance_range=(rng[0], rng[1]) if rng is not None else None,
-            policy_version=_field(d, "policy_version", (int, type(None)), where),
+            policy_version=version,
             worker_id=_field(d, "worker_id", str, where),
             written_at=_field(d, "written_at", str, where),
         )
@@ -261,9 +302,9 @@ class DatasetInfo:
                 f"{where}: format_version {version} is not supported (expected {FORMAT_VERSION})"
             )
         return cls(
-            dataset_id=_field(d, "dataset_id", str, where),
+            dataset_id=sfs.check_name(_field(d, "dataset_id", str, where), f"{where}: dataset_id"),
             kind=_field(d, "kind", str, where),
-            planned_shards=_field(d, "planned_shards", int, where),
+            planned_shards=_count(d, "planned_shards", where, low=1),
             created_at=_field(d, "created_at", str, where),
             format_version=version,
         )
@@ -296,13 +337,25 @@ class Manifest:
         }
 
     @classmethod
-    def from_json(cls, d: Mapping[str, Any], where: str) -> Manifest:
+    def from_json(cls, d: Mapping[str, Any], where: str, suffix: str | None = None) -> Manifest:
+        """The manifest of ``d``, every field type-checked; each shard's ``file`` must
+        be its ``shard_name(index, suffix)``."""
         info = DatasetInfo.from_json(d, where)
         raw = _field(d, "shards", list, where)
         shards = tuple(
-            ShardRecord.from_json(s, f"{where} shard {k}") if isinstance(s, dict) else _bad(where)
+            ShardRecord.from_json(s, f"{where} shard {k}", suffix)
+            if isinstance(s, dict)
+            else _bad(where)
             for k, s in enumerate(raw)
         )
+        indices = [s.index for s in shards]
+        if indices != sorted(set(indices)) or any(i >= info.planned_shards for i in indices):
+            raise StorageError(
+                f"{where}: shards must be listed once each, in index order, below "
+                f"planned_shards = {info.planned_shards}; it lists {indices}"
+            )
+        if "total_rows" in d and _field(d, "total_rows", int, where) != sum(s.rows for s in shards):
+            raise StorageError(f"{where}: field 'total_rows' is not the sum of the shards' rows")
         complete = _field(d, "complete", bool, where)
         if complete:
             indices = [s.index for s in shards]
@@ -346,7 +399,7 @@ def load_json(fs: pafs.FileSystem, path: str) -> dict[str, Any] | None:
     except FileNotFoundError:  # removed since the check (invalidate, or a rewrite)
         return None
     try:
-        obj = json.loads(raw)
+        obj = loads_json(raw, path)  # refuses nesting before json recurses
     except ValueError as exc:
         raise StorageError(f"{path}: not valid JSON ({exc})") from None
     if not isinstance(obj, dict):
@@ -354,12 +407,25 @@ def load_json(fs: pafs.FileSystem, path: str) -> dict[str, Any] | None:
     return obj
 
 
-def load_manifest(root: str | os.PathLike[str] | StoreRoot, dataset_id: str) -> Manifest | None:
-    """The manifest of a dataset, or None if it has none yet (complete or not)."""
+def load_manifest(
+    root: str | os.PathLike[str] | StoreRoot, dataset_id: str, suffix: str | None = None
+) -> Manifest | None:
+    """The manifest of a dataset, or None if it has none yet (complete or not).
+
+    ``suffix``: the shard format's, which every record's ``file`` must end with.
+
+    Raises:
+        StorageError: a field fails its check, or the manifest is another dataset's.
+    """
     r = resolve_root(root)
     path = r.join(sfs.check_name(dataset_id, "dataset id"), MANIFEST_FILE)
     d = load_json(r.fs, path)
-    return None if d is None else Manifest.from_json(d, path)
+    if d is None:
+        return None
+    m = Manifest.from_json(d, path, suffix)
+    if m.info.dataset_id != dataset_id:
+        raise StorageError(f"{path}: the manifest is dataset {m.info.dataset_id!r}'s")
+    return m
 
 
 def check_shard(fs: pafs.FileSystem, path: str, rec: ShardRecord) -> str | None:
@@ -390,7 +456,7 @@ def read_sidecar(
         d = load_json(fs, side)
         if d is None:
             return None
-        rec = ShardRecord.from_json(d, side)
+        rec = ShardRecord.from_json(d, side, fmt.suffix)
     except StorageError as exc:
         # Sidecars are written atomically, so this is outside damage; treat the
         # shard as missing so that it is regenerated.

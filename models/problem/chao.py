@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from models.errors import InputError
+from models.input_limits import read_input_text
 from models.problem.instance import Instance
 
 _HEADER = ("n", "m", "tmax")
@@ -66,10 +67,7 @@ def load_chao(path: str | os.PathLike[str]) -> Instance:
         FileNotFoundError, IsADirectoryError, PermissionError: from opening ``path``.
     """
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
+    text = read_input_text(p)  # within the byte cap (models/input_limits.py), UTF-8
     lines = [(i, line.strip()) for i, line in enumerate(text.splitlines(), 1) if line.strip()]
     n, m, tmax, first = _header(lines, p)
     nodes = lines[first:]

@@ -36,9 +36,10 @@ then N lines ``x y score``; the first node is the start, the last the end) read
 as instances too (:func:`load_chao`): task k is file node k + 1, prizes are the
 scores and the name is the file's stem.
 
-Parsing is strict because these files are user input: every problem raises
-:class:`~models.errors.InputError` whose message names the file, the
-instance (index, name when it has one, and line for JSON Lines) and the field.
+Files over a byte cap, or nested past a depth cap, are refused before parsing
+(:mod:`models.input_limits`). Parsing is strict because these files are user input:
+every problem raises :class:`~models.errors.InputError` whose message names the
+file, the instance (index, name when it has one, and line for JSON Lines) and the field.
 Python's :mod:`json` accepts the non-standard ``NaN``/``Infinity`` literals (and
 turns ``1e999`` into ``inf``); those values reach the field checks below and are
 rejected there as non-finite, so the message can name the field. Whether routes
@@ -59,6 +60,7 @@ import numpy as np
 
 from models.errors import InputError
 from models.files import atomic_write_text
+from models.input_limits import check_json_depth, read_input_text
 from models.problem.chao import is_chao_path, load_chao
 from models.problem.instance import Instance, Solution, check_task_ids
 
@@ -378,6 +380,7 @@ def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
 
 
 def _decode(text: str, where: str) -> Any:
+    check_json_depth(text, where)  # before json recurses (models/input_limits.py)
     try:
         return json.loads(text, object_pairs_hook=_no_duplicates)
     except json.JSONDecodeError as exc:
@@ -395,10 +398,7 @@ def _is_jsonl(path: PathLike) -> bool:
 def _read_records(path: PathLike, what: str) -> list[tuple[Any, int | None]]:
     """The objects of a file as ``(object, line number or None)``, in order."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
+    text = read_input_text(p)  # within the byte cap, UTF-8
     if _is_jsonl(p):
         records: list[tuple[Any, int | None]] = []
         for lineno, line in enumerate(text.splitlines(), start=1):

@@ -58,6 +58,7 @@ from typing import Any
 from classical.pyvrp_solver import LOCAL_SEARCH_SUFFIX, refine_suffix
 from models.augment import N_SYMMETRIES
 from models.configs import ConfigError, from_dict
+from models.input_limits import read_input_text
 from models.problem.missions import MissionSpec
 from models.training.config import DEVICE_PATTERN
 from pipeline.solvers import (
@@ -475,13 +476,15 @@ def load_grid(path: str | Path, count: int | None = None) -> GridConfig:
     """
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        data = tomllib.loads(read_input_text(p))  # within the byte cap, UTF-8
     except FileNotFoundError:
         raise ConfigError(f"grid file {str(p)!r} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"grid file {str(p)!r} cannot be read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"grid file {str(p)!r} is not valid TOML: {exc}") from None
+    except (OSError, ValueError) as exc:  # ValueError: read_input_text's InputError
+        raise ConfigError(f"grid file {str(p)!r} cannot be read: {exc}") from None
+    except RecursionError:  # tomllib recurses once per level of nested arrays
+        raise ConfigError(f"grid file {str(p)!r} nests arrays too deeply to parse") from None
     raw = data.pop("methods", [])
     if not isinstance(raw, list) or not all(isinstance(m, dict) for m in raw):
         raise ConfigError(f"{p.name}: 'methods' must be an array of tables ([[methods]])")

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from models.errors import InputError
+from models.input_limits import read_input_text
 from pipeline.evaluation.grid import GridConfig
 from pipeline.evaluation.runner import CellResult, GridRun
 
@@ -39,7 +40,7 @@ def load_reference(path: str | Path) -> dict[str, Reference]:
     """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = read_input_text(p)  # within the byte cap (models/input_limits.py), UTF-8
     except OSError as exc:
         raise InputError(f"reference file {str(p)!r} cannot be read: {exc}") from None
     rows = list(csv.DictReader(text.splitlines()))

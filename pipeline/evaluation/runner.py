@@ -40,6 +40,7 @@ from tqdm import tqdm
 
 from models.errors import InputError
 from models.files import atomic_write_text
+from models.input_limits import loads_json, read_input_text
 from models.problem.checker import check_solution
 from models.problem.generate import generate_instances
 from models.problem.instance import Instance, Solution
@@ -317,7 +318,7 @@ class Runner:
         if self.fresh or not path.is_file():
             return None
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
+            data = loads_json(read_input_text(path), str(path))  # capped; InputError
             if data.get("version") != CACHE_VERSION or data.get("key") != key:
                 return None
             cell = CellResult.from_json(data)

@@ -182,9 +182,7 @@ class ITSController(RayImitationSteps):
             for r in range(world)
         ]
         master = _get(actors[0].address.remote()) if world > 1 else None
-        ckpt = (
-            self.progress.upper_checkpoint if layer == "upper" else self.progress.lower_checkpoint
-        )
+        ckpt = self.progress.checkpoint(layer, self.dir)  # rebuilt from the step, checked
         _get([a.setup.remote(master, not ckpt) for a in actors])
         if ckpt:
             _get([a.restore.remote(ckpt) for a in actors])
@@ -253,9 +251,7 @@ class ITSController(RayImitationSteps):
                     step.kind,
                     layer,
                     type(exc).__name__,
-                    self.progress.upper_checkpoint
-                    if layer == "upper"
-                    else self.progress.lower_checkpoint,
+                    self.progress.checkpoint(layer, self.dir),
                 )
                 self._start_learners(layer)
         raise AssertionError("unreachable")
@@ -394,9 +390,9 @@ class ITSController(RayImitationSteps):
     def _commit(self, step: Step, metrics: Metrics, changed: frozenset[str], dt: float) -> None:
         cursor = step.index + 1
         paths = {}
-        for layer in sorted(changed):
-            path = posixpath.join(self.dir, "checkpoints", f"{layer}-{cursor:06d}.pt")
-            paths[layer] = self._call(layer, "save", path)
+        for layer in sorted(changed):  # the record holds names, rebuilt into paths
+            paths[layer] = RunProgress.checkpoint_name(layer, cursor)
+            self._call(layer, "save", posixpath.join(self.dir, paths[layer]))
         row = step_row(step, metrics)
         old = self.progress
         version = step.epoch if step.kind == "train_upper" else old.upper_version
@@ -410,9 +406,9 @@ class ITSController(RayImitationSteps):
             history=[*old.history, row],
         )
         save_progress(self.store, self.progress)
-        for layer, path in paths.items():  # the record no longer names the older ones
-            previous = old.upper_checkpoint if layer == "upper" else old.lower_checkpoint
-            if previous and previous != path:
+        for layer in paths:  # the record no longer names the older ones
+            previous = old.checkpoint(layer, self.dir)  # this run's own file, or StorageError
+            if previous and previous != self.progress.checkpoint(layer, self.dir):
                 _remove(previous)
         if self.on_step is not None:
             self.on_step(step, metrics)

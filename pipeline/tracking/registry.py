@@ -20,6 +20,8 @@ import hashlib
 import io
 import logging
 import os
+import re
+import shutil
 import sys
 import warnings
 from collections.abc import Iterator
@@ -210,24 +212,76 @@ def cached_model_uri(path: str | Path) -> str | None:
 
 def resolve_model(uri: str, tracking_uri: str | None = None) -> Path:
     """A local checkpoint path for ``uri``: a path as is, a ``models:/`` URI downloaded
-    from the registry (cached under ``$DLDRL_HOME/models``)."""
+    from the registry (cached under ``$DLDRL_HOME/models``).
+
+    The file is checked against its version's ``sha256`` tag (which
+    :func:`register_model` sets) on every call, a cache hit included: a cached file
+    that does not match is downloaded once more, and a download that does not match
+    is removed from the cache and refused.
+
+    Raises:
+        InputError: an unknown model or version, a version without a ``sha256``
+            tag, or a file whose sha256 is not the tag's (naming the URI and both).
+    """
     if not is_model_uri(uri):
         return Path(uri)
     from mlflow import MlflowClient
-    from mlflow.artifacts import download_artifacts
 
     from pipeline.tracking.mlflow_run import default_tracking_uri
 
     turi = tracking_uri or default_tracking_uri()
     client = MlflowClient(tracking_uri=turi, registry_uri=turi)
     name, version = _parse(uri, client, turi)
+    mv = client.get_model_version(name, version)
+    expected = str(dict(mv.tags or {}).get("sha256", ""))
+    if not re.fullmatch(r"[0-9a-f]{64}", expected):
+        raise InputError(
+            f"{uri}: version {version} of {name!r} has no valid sha256 tag ({expected!r}), so "
+            "its download cannot be checked; register the checkpoint again (dldrl register)"
+        )
     # Keyed by the registry too: two stores may both have a version 1 of a name.
     store_key = hashlib.sha256(turi.encode()).hexdigest()[:12]
-    dest = _models_cache() / store_key / name / version
+    dest = _models_cache() / store_key / _component(name, uri) / _component(version, uri)
     found = sorted(dest.rglob("*.pt")) if dest.exists() else []
     if found:
-        return found[0]
-    mv = client.get_model_version(name, version)
+        digest = file_sha256(found[0])
+        if digest == expected:
+            return found[0]
+        log.warning(
+            "%s: the cached %s has sha256 %s, but the version's sha256 tag is %s; "
+            "downloading it again",
+            uri,
+            found[0],
+            digest,
+            expected,
+        )
+        shutil.rmtree(dest)
+    path = _download(uri, client, mv, dest, turi)
+    digest = file_sha256(path)
+    if digest != expected:
+        shutil.rmtree(dest, ignore_errors=True)  # never left behind for a later cache hit
+        raise InputError(
+            f"{uri}: the registry's checkpoint for version {version} of {name!r} has sha256 "
+            f"{digest}, but the version's sha256 tag is {expected}; refusing it (the "
+            "artifact store does not hold the file that was registered)"
+        )
+    return path
+
+
+def _component(text: str, uri: str) -> str:
+    """``text`` as one folder name of the download cache, or InputError."""
+    from storage.filesystem import StorageError, check_name
+
+    try:
+        return check_name(text, f"{uri}: model name or version")
+    except StorageError as exc:
+        raise InputError(str(exc)) from None
+
+
+def _download(uri: str, client: Any, mv: Any, dest: Path, turi: str) -> Path:
+    """Download version ``mv``'s checkpoint into ``dest``; its path."""
+    from mlflow.artifacts import download_artifacts
+
     dest.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     # Only the checkpoint: the model's bundled code is for mlflow.pyfunc.load_model.
@@ -243,7 +297,7 @@ def resolve_model(uri: str, tracking_uri: str | None = None) -> Path:
     )
     found = sorted(Path(local).rglob("*.pt"))
     if not found:
-        raise InputError(f"{uri}: version {version} of {name!r} holds no checkpoint")
+        raise InputError(f"{uri}: version {mv.version} of {mv.name!r} holds no checkpoint")
     return found[0]
 
 

@@ -6,21 +6,34 @@ an absurd size. ``load_instances`` must raise :class:`InputError` (never another
 exception, never accept), naming the field it broke or, for broken syntax, the
 file; a sample also goes through ``dldrl solve``, which must exit 2 with one
 error line, no traceback and no output file.
+
+Then the shapes and sizes of issue 37: nesting past the depth cap (100 000 deep, a
+``tasks`` 3000 deep, one level over, a JSON Lines line) through every command that
+reads user files; files over the byte cap; the issue's 60 000-task instance, which
+ortools, pyvrp and kmeans-vnd refuse before any work with the estimate, the
+memory and the methods that can take it; and absurd ``--samples`` /
+``--batch-size`` values for dl-drl, refused with their memory estimate.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import random
-from collections.abc import Callable
+import re
+import resource
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+from testkit import run_cli
 
 from models.errors import InputError
+from models.input_limits import DEFAULT_MAX_INPUT_BYTES, MAX_BYTES_ENV
 from models.problem.io import load_instances
 from pipeline.cli.main import main
+from pipeline.method_limits import Knobs, estimate, rows_per_pass
 
 BASE: dict[str, Any] = {
     "name": "fz",
@@ -153,3 +166,209 @@ def test_the_cli_exits_2_without_traceback_or_output(
     assert err.startswith("dldrl: error:")
     assert field in err
     assert not out.exists()
+
+
+# ---------------------------------------------------------------------------
+# Shapes and sizes (issue 37): nesting deeper than the cap, files over the byte
+# cap, an instance too large for a method's memory or time, absurd sample and
+# batch counts. Each is refused before any work, with the limit in the message.
+# ---------------------------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[3]
+DLDRL_U4 = ROOT / "checkpoints" / "dldrl-u4-n80.pt"
+
+
+def _nest(depth: int) -> str:
+    return "[" * depth + "]" * depth
+
+
+#: name -> (file name, text, what the message must say after the file name).
+SHAPES: dict[str, tuple[str, str, str]] = {
+    "a list 100 000 deep": ("deep.json", _nest(100_000), "JSON nested 100000 levels deep"),
+    "tasks 3000 deep": (
+        "deep.json",
+        json.dumps({**BASE, "tasks": "T"}).replace('"T"', _nest(3000)),
+        "JSON nested 3001 levels deep",
+    ),
+    "one level over the cap": (
+        "deep.json",
+        json.dumps({**BASE, "tasks": "T"}).replace('"T"', _nest(32)),
+        "JSON nested 33 levels deep",
+    ),
+    "a deep JSON Lines line": (
+        "deep.jsonl",
+        _dump(BASE) + "\n" + _nest(5000) + "\n",
+        "line 2: JSON nested 5000 levels deep",
+    ),
+}
+
+
+@pytest.mark.parametrize("shape", sorted(SHAPES))
+def test_deep_files_are_refused_before_json_recurses(shape: str, tmp_path: Path) -> None:
+    name, text, says = SHAPES[shape]
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(InputError) as info:
+        load_instances(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}"), message
+    assert says in message
+    assert "more than the cap of 32 levels" in message
+
+
+def _one_error_line(argv: list[str]) -> str:
+    code, out, err = run_cli(argv)
+    assert code == 2, (out, err)
+    assert "Traceback" not in err
+    assert err.startswith("dldrl: error:")
+    assert err.count("\n") == 1, err
+    return err
+
+
+@pytest.mark.parametrize("shape", sorted(SHAPES))
+def test_every_command_refuses_deep_files_with_one_line(shape: str, tmp_path: Path) -> None:
+    name, text, says = SHAPES[shape]
+    deep = tmp_path / name
+    deep.write_text(text, encoding="utf-8")
+    good = tmp_path / "good.json"
+    good.write_text(_dump(BASE), encoding="utf-8")
+    out = tmp_path / "out.json"
+    for argv in (
+        ["solve", str(deep), "--method", "kmeans-vnd", "--out", str(out)],
+        ["check", str(good), str(deep)],  # as a solution file
+        ["convert", str(deep), "--out", str(tmp_path / "set.zarr")],
+        ["plot", str(deep), str(deep), "--out", str(tmp_path / "p.png")],
+    ):
+        err = _one_error_line(argv)
+        assert str(deep) in err
+        assert says in err, (argv, err)
+    grid = tmp_path / "grid.toml"
+    grid.write_text(
+        f'title = "t"\nuavs = [2]\ntasks = [3]\ncount = 1\ninstances = "{deep}"\n'
+        '[[methods]]\nmethod = "kmeans-vnd"\n',
+        encoding="utf-8",
+    )
+    err = _one_error_line(["evaluate", "--config", str(grid), "--out", str(tmp_path / "ev")])
+    assert says in err
+    grid.write_text("uavs = " + _nest(5000) + "\n", encoding="utf-8")
+    err = _one_error_line(["evaluate", "--config", str(grid), "--out", str(tmp_path / "ev")])
+    assert "nests arrays too deeply to parse" in err
+    assert not out.exists()
+
+
+def test_files_over_the_byte_cap_are_refused_unread(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    huge = tmp_path / "huge.json"
+    with huge.open("wb") as f:
+        f.truncate(DEFAULT_MAX_INPUT_BYTES + 1)  # sparse: nothing to read
+    out = tmp_path / "out.json"
+    err = _one_error_line(["solve", str(huge), "--method", "kmeans-vnd", "--out", str(out)])
+    assert f"{huge}: the file is {DEFAULT_MAX_INPUT_BYTES + 1} bytes" in err
+    assert f"more than the {DEFAULT_MAX_INPUT_BYTES}-byte cap" in err
+    good = tmp_path / "good.jsonl"
+    good.write_text(_dump(BASE) + "\n", encoding="utf-8")
+    size = good.stat().st_size
+    monkeypatch.setenv(MAX_BYTES_ENV, str(size - 1))
+    for argv in (
+        ["solve", str(good), "--method", "kmeans-vnd", "--out", str(out)],
+        ["check", str(good), str(good)],
+    ):
+        err = _one_error_line(argv)
+        assert f"{good}: the file is {size} bytes, more than the {size - 1}-byte cap" in err
+    monkeypatch.setenv(MAX_BYTES_ENV, str(size))  # at the cap: read as before
+    assert run_cli(["solve", str(good), "--method", "kmeans-vnd", "--out", str(out)])[0] == 0
+
+
+def _vm_size() -> int:
+    with open("/proc/self/status", encoding="ascii") as f:
+        return next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmSize:"))
+
+
+@contextlib.contextmanager
+def address_space(room: int) -> Iterator[None]:
+    """This process may map ``room`` bytes more (``ulimit -v``), as on the issue's
+    20 GB machine, whatever memory the test machine has."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    limit = _vm_size() + room
+    if hard != resource.RLIM_INFINITY:
+        limit = min(limit, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+
+
+@pytest.fixture(scope="module")
+def sixty_thousand(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The issue's instance: 60 000 tasks, U4, D = 2 (2.5 MB of JSON)."""
+    rng = random.Random(37)
+    tasks = [[round(rng.uniform(0, 2), 6), round(rng.uniform(0, 2), 6)] for _ in range(60_000)]
+    path = tmp_path_factory.mktemp("big") / "u4-n60000.json"
+    d = {"name": "big", "depot": [1.0, 1.0], "tasks": tasks, "n_uavs": 4, "max_distance": 2.0}
+    path.write_text(json.dumps(d), encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("method", "says"),
+    [
+        ("ortools", "ortools needs about 174 GiB (52 B x (N + 2)^2 + 40 MiB), but this machine"),
+        ("pyvrp", "pyvrp needs about 107 GiB (32 B x (N + 2)^2 + 32 MiB), but this machine"),
+        ("kmeans-vnd", "kmeans-vnd takes at most 10000 tasks: its descent over a cluster"),
+    ],
+)
+def test_sixty_thousand_tasks_are_refused_before_any_work(
+    method: str, says: str, sixty_thousand: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "out.json"
+    with address_space(20 * 2**30):
+        err = _one_error_line(["solve", str(sixty_thousand), "--method", method, "--out", str(out)])
+    assert "instance 'big' (N = 60000 tasks, V = 4 UAVs): " + says in err
+    if method != "kmeans-vnd":
+        room = re.search(r"this machine has ([\d.]+) GiB available", err)
+        assert room is not None, err
+        assert 0 < float(room.group(1)) <= 20  # the room under the address-space limit
+    else:
+        assert "1.6 h with 4 equal clusters and up to 13 h" in err
+    assert err.endswith(
+        "methods that can take it with their default options: dl-drl, dl-drl-i, kmeans-am "
+        "(the learned ones with --model)\n"
+    )
+    assert not out.exists()
+
+
+def test_absurd_samples_are_refused_with_an_estimate(tmp_path: Path) -> None:
+    path = tmp_path / "u4.json"
+    path.write_text(json.dumps([{**BASE, "n_uavs": 4}] * 2), encoding="utf-8")
+    out = tmp_path / "out.json"
+    argv = ["solve", str(path), "--method", "dl-drl", "--model", str(DLDRL_U4), "--out", str(out)]
+    err = _one_error_line([*argv, "--decode", "sampling", "--samples", str(10**12)])
+    assert "dl-drl needs about " in err
+    assert "TiB (512 MiB + 2 KiB x R x (N + 1) nodes" in err
+    assert f"R = {10**12} rows per pass" in err
+    assert "rows per pass fit: lower --samples, --batch-size or --augment" in err
+    assert not out.exists()
+    # --batch-size alone cannot blow up: a pass holds at most the file's instances.
+    assert run_cli([*argv, "--batch-size", str(10**12)])[0] == 0
+    assert len(json.loads(out.read_text(encoding="utf-8"))) == 2
+
+
+def test_an_absurd_batch_of_many_instances_is_refused(tmp_path: Path) -> None:
+    rng = random.Random(1)
+    many = [
+        {**BASE, "n_uavs": 4, "tasks": [[rng.random(), rng.random()] for _ in range(3)]}
+        for _ in range(200)
+    ]
+    path = tmp_path / "many.jsonl"
+    path.write_text("".join(json.dumps({**d, "name": f"m{i}"}) + "\n" for i, d in enumerate(many)))
+    argv = ["solve", str(path), "--method", "dl-drl", "--model", str(DLDRL_U4)]
+    argv += ["--decode", "sampling", "--samples", "100000", "--out", str(tmp_path / "o.json")]
+    err = _one_error_line([*argv, "--batch-size", str(10**12)])
+    # 200 instances x 100 000 samples in one pass; with the default batch, one instance.
+    assert "R = 20000000 rows per pass" in err
+    instance = load_instances(path)[0]
+    knobs = Knobs(decode="sampling", samples=100_000, batch_size=256)
+    assert rows_per_pass("dl-drl", 200, 4, knobs) == 100_000
+    assert estimate("dl-drl", instance, knobs, 200).bytes < 4 * 2**30
