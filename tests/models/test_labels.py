@@ -93,4 +93,5 @@ def test_the_teachers_own_subsets_are_labelled_with_its_routes():
     np.testing.assert_array_equal(plain.subsets[0].tasks, TASKS[[1, 4]])
     # Each labelled route fits its subset's slots.
     batch, actions = filled.batch([0, 1])
+    assert batch.task_ids.tolist() == [[1, 4, 5], [0, 2, 3]]
     assert actions.tolist() == [[2, 1], [1, 2]]
