@@ -42,6 +42,7 @@ and many samples it is.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import resource
@@ -211,13 +212,11 @@ def available_memory(device: str = "cpu") -> int:
 
 
 def _meminfo_available() -> int:
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * KIB
-    except OSError:
-        pass
+    with contextlib.suppress(OSError), open("/proc/meminfo", encoding="ascii") as f:
+        for line in f:
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * KIB
+    # No /proc (not Linux): the pages the OS reports free.
     return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
 
 
@@ -245,14 +244,11 @@ def _cgroup_room() -> list[int]:
 
 
 def _status_kib(key: str) -> int:
-    try:
-        with open("/proc/self/status", encoding="ascii") as f:
-            for line in f:
-                if line.startswith(key + ":"):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return 0
+    with contextlib.suppress(OSError), open("/proc/self/status", encoding="ascii") as f:
+        for line in f:
+            if line.startswith(key + ":"):
+                return int(line.split()[1])
+    return 0  # no /proc: nothing counted against the address-space limit
 
 
 def _size(n: float) -> str:

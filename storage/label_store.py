@@ -39,9 +39,15 @@ import pyarrow.parquet as pq
 
 from models.lower.subproblems import Subproblem
 from models.training.imitation import LowerLabels, UpperLabels, teacher_subsets
+from models.training.labels import allocation_from_routes
 from storage.filesystem import StorageError
 from storage.manifest import ShardFormat
-from storage.subset_store import MISSION_SCHEMA, SCHEMA, table_to_subproblems
+from storage.subset_store import (
+    MISSION_SCHEMA,
+    SCHEMA,
+    read_format_file,
+    table_to_subproblems,
+)
 
 __all__ = [
     "INSTANCE_LABELS",
@@ -131,13 +137,10 @@ def instance_label_table(
     n = xy.shape[1] - 1
     uav = np.full((m, n), -1, dtype=np.int16)
     for i, inst_routes in enumerate(routes):
-        for v, route in enumerate(inst_routes):
-            for t in route:
-                if not 0 <= int(t) < n:
-                    raise ValueError(f"instance {instance[i]}: route {v} names task {t}")
-                if uav[i, int(t)] >= 0:
-                    raise ValueError(f"instance {instance[i]}: task {t} is in two routes")
-                uav[i, int(t)] = v
+        try:
+            uav[i] = allocation_from_routes(n, inst_routes)
+        except ValueError as exc:
+            raise ValueError(f"instance {instance[i]}: {exc}") from None
     flat_xy = pa.FixedSizeListArray.from_arrays(pa.array(xy[:, 1:].reshape(-1)), 2)
     task_offsets = pa.array(np.arange(m + 1, dtype=np.int32) * n)
     routes_arr = pa.array(
@@ -229,16 +232,7 @@ def _write(fs: pafs.FileSystem, path: str, table: pa.Table) -> None:
 
 
 def _read(fs: pafs.FileSystem, path: str, fmt: str) -> pa.Table:
-    try:
-        with fs.open_input_file(path) as f:
-            table = pq.ParquetFile(f, page_checksum_verification=True).read()
-    except FileNotFoundError:
-        raise StorageError(f"no label file at {path}") from None
-    except (pa.ArrowException, OSError, ValueError) as exc:
-        raise LabelCorruptError(f"label file {path} is corrupt: {exc}") from exc
-    if (table.schema.metadata or {}).get(_FORMAT_KEY) != fmt.encode():
-        raise LabelCorruptError(f"{path}: not a {fmt} file")
-    return table
+    return read_format_file(fs, path, fmt, LabelCorruptError, "label")
 
 
 @dataclass(frozen=True)

@@ -349,18 +349,39 @@ def read_parquet(fs: pafs.FileSystem, path: str, *, verify_page_checksums: bool 
     Raises:
         SubsetCorruptError: a page checksum fails, the file is truncated or not ours.
     """
+    table = read_format_file(
+        fs, path, FORMAT, SubsetCorruptError, "subset", verify_page_checksums=verify_page_checksums
+    )
+    _check_schema(table.schema, path)
+    return table
+
+
+def read_format_file(
+    fs: pafs.FileSystem,
+    path: str,
+    fmt: str,
+    error: type[StorageError],
+    what: str,
+    *,
+    verify_page_checksums: bool = True,
+) -> pa.Table:
+    """Read one of our Parquet files (``what``: "subset", "label"), verifying every
+    page's CRC and its ``dldrl.format`` metadata ``fmt``.
+
+    Raises:
+        StorageError: there is no such file.
+        error: a page checksum fails, the file is truncated or not a ``fmt`` file.
+    """
     try:
         with fs.open_input_file(path) as f:
             table = pq.ParquetFile(f, page_checksum_verification=verify_page_checksums).read()
     except FileNotFoundError:
-        raise StorageError(f"no subset file at {path}") from None
+        raise StorageError(f"no {what} file at {path}") from None
     except (pa.ArrowException, OSError, ValueError) as exc:
         # CRC failures surface as OSError, a damaged footer as ArrowInvalid.
-        raise SubsetCorruptError(f"subset file {path} is corrupt: {exc}") from exc
-    meta = table.schema.metadata or {}
-    if meta.get(_FORMAT_KEY) != FORMAT.encode():
-        raise SubsetCorruptError(f"{path}: not a {FORMAT} file")
-    _check_schema(table.schema, path)
+        raise error(f"{what} file {path} is corrupt: {exc}") from exc
+    if (table.schema.metadata or {}).get(_FORMAT_KEY) != fmt.encode():
+        raise error(f"{path}: not a {fmt} file")
     return table
 
 

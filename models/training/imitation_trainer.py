@@ -20,7 +20,7 @@ from torch import Tensor, nn
 
 from models.allocator import release_freed_memory
 from models.precision import autocast, resolve_precision
-from models.training.reinforce import OptimConfig
+from models.training.reinforce import OptimConfig, adam_with_decay
 
 __all__ = ["BatchCallback", "ImitationStats", "ImitationTrainer", "LossFn"]
 
@@ -72,11 +72,7 @@ class ImitationTrainer:
         self.module = module
         self.optim_config = optim
         self.parameters = list(module.parameters()) if parameters is None else parameters
-        self.optimizer = torch.optim.Adam(self.parameters, lr=optim.lr)
-        decay = optim.lr_decay
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
-            self.optimizer, lambda epoch: decay**epoch
-        )
+        self.optimizer, self.scheduler = adam_with_decay(self.parameters, optim)
         device = next(module.parameters()).device
         self._device = device
         self.precision = resolve_precision(precision, device)

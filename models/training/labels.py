@@ -56,8 +56,10 @@ def allocation_from_routes(n_tasks: int, routes: Sequence[Sequence[int]]) -> Int
             t = int(t)
             if not 0 <= t < n_tasks:
                 raise ValueError(f"route {v}: task {t} is outside 0..{n_tasks - 1}")
+            if uav[t] == v:
+                raise ValueError(f"task {t} is visited twice in route {v}")
             if uav[t] >= 0:
-                raise ValueError(f"task {t} is visited twice (routes {uav[t]} and {v})")
+                raise ValueError(f"task {t} is visited twice: in two routes ({uav[t]} and {v})")
             uav[t] = v
     return uav
 

@@ -46,6 +46,16 @@ class OptimConfig:
             raise ValueError(f"optim: max_grad_norm must be > 0, got {self.max_grad_norm}")
 
 
+def adam_with_decay(
+    parameters: list[nn.Parameter], optim: OptimConfig
+) -> tuple[torch.optim.Adam, torch.optim.lr_scheduler.LambdaLR]:
+    """Adam at ``optim.lr`` and its per-epoch decay by ``optim.lr_decay`` (step the
+    scheduler once an epoch)."""
+    optimizer = torch.optim.Adam(parameters, lr=optim.lr)
+    decay = optim.lr_decay
+    return optimizer, torch.optim.lr_scheduler.LambdaLR(optimizer, lambda epoch: decay**epoch)
+
+
 @dataclass(frozen=True)
 class EpochStats:
     """One epoch of training, in the trainer's costs; :meth:`metrics` emits the vocabulary."""
@@ -132,11 +142,7 @@ class ReinforceTrainer(Generic[BatchT]):
         self.baseline = baseline
         self.optim_config = optim
         self.parameters = list(policy.parameters()) if parameters is None else parameters
-        self.optimizer = torch.optim.Adam(self.parameters, lr=optim.lr)
-        decay = optim.lr_decay
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
-            self.optimizer, lambda epoch: decay**epoch
-        )
+        self.optimizer, self.scheduler = adam_with_decay(self.parameters, optim)
         device = next(policy.parameters()).device
         self.precision = resolve_precision(precision, device)
         self._device = device
